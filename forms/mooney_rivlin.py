@@ -1,0 +1,36 @@
+"""Second-order polynomial (Mooney–Rivlin type) matrix energy, paper eq. 6.
+
+    C = FᵀF,  J = det F,  I1 = tr C,  I2 = ½ (I1² − tr C²),
+    Ī1 = J^{-2/3} I1,  Ī2 = J^{-4/3} I2,
+    Ψ_dev = C10 (Ī1−3) + C01 (Ī2−3) + C20 (Ī1−3)² + C02 (Ī2−3)² + C11 (Ī1−3)(Ī2−3),
+    Ψ_vol = K/2 (J − 1)².
+
+The split lets the discretisation integrate Ψ_vol differently from Ψ_dev (selective reduced
+integration against volumetric locking, see muscle_fenics/matrix.py).
+"""
+
+from __future__ import annotations
+
+import ufl
+
+
+def invariants(F):
+    """(J, Ī1, Ī2) of the deformation gradient F."""
+    C = F.T * F
+    J = ufl.det(F)
+    I1 = ufl.tr(C)
+    I2 = 0.5 * (I1 * I1 - ufl.tr(C * C))
+    return J, J ** (-2.0 / 3.0) * I1, J ** (-4.0 / 3.0) * I2
+
+
+def deviatoric_energy(F, C10, C01, C20, C02, C11):
+    """Ψ_dev(F) per unit reference volume; the constants may be floats or UFL constants."""
+    _, I1b, I2b = invariants(F)
+    a, b = I1b - 3.0, I2b - 3.0
+    return C10 * a + C01 * b + C20 * a * a + C02 * b * b + C11 * a * b
+
+
+def volumetric_energy(F, K):
+    """Ψ_vol(F) = K/2 (J − 1)² per unit reference volume."""
+    J = ufl.det(F)
+    return 0.5 * K * (J - 1.0) ** 2

@@ -1,0 +1,72 @@
+"""Command line: ``muscle-fenics run SCENE.toml --out DIR [--set key=value]... [--quiet]``.
+
+Bad input (scene keys, surface files, points outside the grid) is reported as one line on
+stderr naming the key and value, with exit status 2; a run that fails numerically writes its
+summary with ``"status": "failed"`` and exits with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="muscle-fenics", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scene")
+    run.add_argument("scene", type=Path)
+    run.add_argument("--out", type=Path, required=True, help="output folder")
+    run.add_argument("--set", dest="overrides", action="append", default=[],
+                     metavar="KEY=VALUE", help="override a scene key (TOML value)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    check = sub.add_parser("check", help="validate a scene and print its grid")
+    check.add_argument("scene", type=Path)
+    check.add_argument("--set", dest="overrides", action="append", default=[],
+                       metavar="KEY=VALUE")
+    return p
+
+
+def _fail(message: str) -> int:
+    print(f"muscle-fenics: error: {message}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from muscle_fenics.embedding import EmbeddingError
+    from muscle_fenics.scene import SceneError, load_scene
+    from muscle_fenics.surface import SurfaceError
+
+    try:
+        scene = load_scene(args.scene, args.overrides)
+        if args.command == "check":
+            from muscle_fenics.simulation import make_raster, make_surface
+
+            surface = make_surface(scene)
+            raster = make_raster(scene, surface)
+            print(f"{args.scene}: ok; {raster.n_cells} hexes of {raster.spacing[0]:.4g} m, "
+                  f"material volume {raster.material_volume:.6g} m³ "
+                  f"(surface {surface.volume:.6g} m³)")
+            return 0
+        from muscle_fenics.simulation import build
+
+        sim = build(scene)
+    except SceneError as exc:
+        return _fail(f"{args.scene}: {exc}")
+    except (SurfaceError, EmbeddingError) as exc:
+        return _fail(f"{args.scene}: {exc}")
+    summary = sim.run(args.out, progress=not args.quiet)
+    if sim.grid.comm.rank == 0 and not args.quiet:
+        print(f"{summary['status']}: {summary['n_steps']} steps in {summary['wall_s']:.2f} s "
+              f"({summary['steps_per_s']:.1f} steps/s), final tendon force "
+              f"{summary['final_tendon_force_N']:.6g} N; results in {args.out}/")
+    if summary["status"] != "ok":
+        print(f"muscle-fenics: run failed: {summary['message']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

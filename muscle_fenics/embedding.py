@@ -1,0 +1,120 @@
+"""Barycentric embedding of points in the coarse grid (paper Sec. 2.1).
+
+A point p with reference coordinates ξ in hex c follows the grid: its position and velocity are
+
+    x_p = Σ_i N_i(ξ) x_i = (J x)_p,    v_p = (J v)_p,
+
+with N_i the trilinear shape functions of c's nodes, and a force f_p on it acts on the grid as
+the virtual-work equivalent nodal forces Jᵀ f (f_i = N_i(ξ) f_p). One :class:`Embedding` holds
+many points; models (point loads here; fibers, springs and membranes later) keep one and ask it
+for J u and Jᵀ f.
+
+MPI: every point is owned by exactly one rank (the lowest rank that holds it in an owned cell);
+that rank evaluates the point and adds its Jᵀ f into its local (owned + ghost) part of the
+vector, which the assembler's reverse ghost scatter then sums. Points that lie in no cell are an
+error that says how many and where.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class EmbeddingError(ValueError):
+    """Points that cannot be embedded in the grid."""
+
+
+def _pull_back(xc: np.ndarray, points: np.ndarray, shape_fn, iterations: int = 20):
+    """Reference coordinates of ``points`` (n, 3) in trilinear hexes with nodes ``xc`` (n, 8, 3).
+
+    Newton's method on X(ξ) = Σ N_i(ξ) x_i; exact in one step for parallelepipeds.
+    """
+    xi = np.full(points.shape, 0.5)
+    for _ in range(iterations):
+        N, dN = shape_fn(xi)
+        r = np.einsum("pn,pnd->pd", N, xc) - points
+        Jm = np.einsum("pnk,pnd->pdk", dN, xc)
+        step = np.linalg.solve(Jm, r[..., None])[..., 0]
+        xi -= step
+        if np.max(np.abs(step), initial=0.0) < 1e-14:
+            break
+    return xi
+
+
+def q1_shape(xi: np.ndarray):
+    """Trilinear shape functions on [0,1]³ in DOLFINx/basix vertex order (x fastest).
+
+    Returns N (n, 8) and dN/dξ (n, 8, 3).
+    """
+    x, y, z = xi[:, 0], xi[:, 1], xi[:, 2]
+    fx = np.stack([1 - x, x], -1)
+    fy = np.stack([1 - y, y], -1)
+    fz = np.stack([1 - z, z], -1)
+    d = np.array([-1.0, 1.0])
+    N = np.empty((len(xi), 8))
+    dN = np.empty((len(xi), 8, 3))
+    for k in range(2):
+        for j in range(2):
+            for i in range(2):
+                n = i + 2 * j + 4 * k
+                N[:, n] = fx[:, i] * fy[:, j] * fz[:, k]
+                dN[:, n, 0] = d[i] * fy[:, j] * fz[:, k]
+                dN[:, n, 1] = fx[:, i] * d[j] * fz[:, k]
+                dN[:, n, 2] = fx[:, i] * fy[:, j] * d[k]
+    return N, dN
+
+
+class Embedding:
+    """Points embedded in the hexes of a vector P1 space ``V``.
+
+    After construction, on each rank: ``owned`` (indices of the points this rank owns),
+    ``cells`` (their local cells), ``xi`` (reference coordinates), ``N`` (shape values, (n, 8))
+    and ``dofs`` (local block indices of the cell nodes, (n, 8)).
+    """
+
+    def __init__(self, V, points: np.ndarray, what: str = "points"):
+        import dolfinx.geometry
+
+        mesh = V.mesh
+        comm = mesh.comm
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        self.n_points = len(points)
+        n_owned_cells = mesh.topology.index_map(3).size_local
+        tree = dolfinx.geometry.BoundingBoxTree(mesh, 3)
+        candidates = dolfinx.geometry.compute_collisions(tree, points)
+        colliding = dolfinx.geometry.compute_colliding_cells(mesh, candidates, points)
+        cell = np.full(len(points), -1, dtype=np.int32)
+        for p in range(len(points)):
+            links = colliding.links(p)
+            links = links[links < n_owned_cells]
+            if len(links):
+                cell[p] = links.min()
+        rank_if_found = np.where(cell >= 0, comm.rank, comm.size).astype(np.int32)
+        owner = np.empty_like(rank_if_found)
+        from mpi4py import MPI
+
+        comm.Allreduce(rank_if_found, owner, op=MPI.MIN)
+        lost = np.flatnonzero(owner == comm.size)
+        if len(lost):
+            sample = ", ".join(f"({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g})" for p in points[lost[:3]])
+            raise EmbeddingError(
+                f"{len(lost)} of {len(points)} {what} lie outside the grid, e.g. at {sample} m"
+            )
+        self.owned = np.flatnonzero(owner == comm.rank)
+        self.cells = cell[self.owned]
+        gdofs = mesh.geometry.dofmap.array.reshape(-1, 8)
+        xc = mesh.geometry.x[gdofs[self.cells]]
+        self.xi = _pull_back(xc, points[self.owned], q1_shape)
+        self.N, _ = q1_shape(self.xi)
+        self.dofs = V.dofmap.list.array.reshape(-1, 8)[self.cells]
+
+    def positions(self, u_local: np.ndarray) -> np.ndarray:
+        """J u for the owned points: displacement of each point from the local dof array
+        (blocked, owned + ghost) ``u_local``; shape (n_owned, 3)."""
+        ub = u_local.reshape(-1, 3)[self.dofs]  # (n, 8, 3)
+        return np.einsum("pn,pnd->pd", self.N, ub)
+
+    def add_forces(self, b_local: np.ndarray, forces: np.ndarray) -> None:
+        """b += Jᵀ f for the owned points' forces (n_owned, 3), into the local array."""
+        contributions = self.N[:, :, None] * forces[:, None, :]  # (n, 8, 3)
+        np.add.at(b_local.reshape(-1, 3), self.dofs.ravel(), contributions.reshape(-1, 3))

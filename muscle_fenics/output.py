@@ -1,0 +1,107 @@
+"""Outputs of a run: forces.csv (flushed every step), summary.json, fields.xdmf (+ .h5).
+
+``forces.csv`` columns: time_s, activation, tendon_force_N (x reaction at the insertion end,
+x max, positive in tension), origin_force_N (the same at x min), newton_iterations,
+ksp_iterations, dt_s. ``fields.xdmf``: displacement u (m, P1), the maximum principal
+Green–Lagrange strain per hex (evaluated at the hex centre) at every output step, and the
+volume fraction per hex (cell mean over its Gauss points) at t = 0.
+
+Only rank 0 writes the CSV and JSON files; the XDMF file is written collectively.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+FORCE_COLUMNS = (
+    "time_s",
+    "activation",
+    "tendon_force_N",
+    "origin_force_N",
+    "newton_iterations",
+    "ksp_iterations",
+    "dt_s",
+)
+
+
+class ForcesWriter:
+    """forces.csv, one row per accepted step, flushed as the run goes."""
+
+    def __init__(self, path: Path, comm):
+        self.rank = comm.rank
+        self.file = open(path, "w") if self.rank == 0 else None
+        if self.file:
+            self.file.write(",".join(FORCE_COLUMNS) + "\n")
+            self.file.flush()
+
+    def row(self, values: dict) -> None:
+        if not self.file:
+            return
+        for key in FORCE_COLUMNS:
+            if isinstance(values[key], float) and not math.isfinite(values[key]):
+                raise ValueError(f"refusing to write a non-finite {key} = {values[key]}")
+        self.file.write(",".join(_fmt(values[k]) for k in FORCE_COLUMNS) + "\n")
+        self.file.flush()
+
+    def close(self) -> None:
+        if self.file:
+            self.file.close()
+            self.file = None
+
+
+def _fmt(v) -> str:
+    return f"{v:.10g}" if isinstance(v, float) else str(v)
+
+
+def write_summary(path: Path, summary: dict, comm) -> None:
+    if comm.rank == 0:
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        tmp.replace(path)
+
+
+class FieldsWriter:
+    """fields.xdmf: displacement and max principal Green–Lagrange strain per output step."""
+
+    def __init__(self, path: Path, grid, u):
+        import dolfinx
+        import dolfinx.io
+        import ufl
+
+        mesh = grid.mesh
+        self.u = u
+        self.xdmf = dolfinx.io.XDMFFile(mesh.comm, str(path), "w")
+        self.xdmf.write_mesh(mesh)
+        fraction = dolfinx.fem.Function(grid.DG0, name="volume_fraction")
+        fraction.x.array[:] = sum(f.x.array for f in grid.phi_cell.values())
+        self.xdmf.write_function(fraction, 0.0)
+        self.strain = dolfinx.fem.Function(grid.DG0, name="max_principal_green_lagrange_strain")
+        F = ufl.Identity(3) + ufl.grad(u)
+        self._F = dolfinx.fem.Expression(F, np.array([[0.5, 0.5, 0.5]]))
+        imap = mesh.topology.index_map(3)
+        self._cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+        self._dofs = grid.DG0.dofmap.list.array[: len(self._cells)]
+
+    def max_principal_strain(self) -> np.ndarray:
+        """Largest eigenvalue of E = ½(FᵀF − I) at each local hex centre."""
+        F = self._F.eval(self._cells).reshape(-1, 3, 3)
+        E = 0.5 * (np.einsum("cki,ckj->cij", F, F) - np.eye(3))
+        return np.linalg.eigvalsh(E)[:, -1]
+
+    def write(self, t: float) -> None:
+        values = self.max_principal_strain()
+        if not np.all(np.isfinite(values)) or not np.all(np.isfinite(self.u.x.array)):
+            raise ValueError(f"refusing to write non-finite fields at t = {t}")
+        self.strain.x.array[self._dofs] = values
+        self.u.name = "displacement"
+        self.xdmf.write_function(self.u, t)
+        self.xdmf.write_function(self.strain, t)
+
+    def close(self) -> None:
+        if self.xdmf is not None:
+            self.xdmf.close()
+            self.xdmf = None

@@ -1,0 +1,503 @@
+"""Scene files: one TOML file describes one simulation.
+
+A scene is read with :mod:`tomllib`, checked against the schema below and frozen into a
+:class:`Scene`. Every value is in SI units (m, N, Pa, s, kg/m³): material constants are given
+in Pa (the paper's N/cm² are converted once, in :mod:`muscle_fenics.materials`, for the
+defaults). Any violation raises :class:`SceneError`, whose message names the key path and the
+offending value, e.g. ``solver.dt = -0.001: must be > 0``.
+
+The schema is the set of dataclasses below: each field is one key, its metadata holds the
+documentation and the range check. Unknown keys, wrong types and out-of-range values are
+errors; a missing key takes its default.
+
+``--set section.key=value`` overrides (see :func:`apply_overrides`) parse ``value`` as a TOML
+value (a bare word that is not valid TOML is taken as a string) and are validated the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from muscle_fenics.materials import MUSCLE, TENDON, MatrixLaw
+
+
+class SceneError(ValueError):
+    """A scene value that cannot be used; the message names the key path and the value."""
+
+    def __init__(self, key: str, value: object, reason: str):
+        self.key = key
+        self.value = value
+        self.reason = reason
+        shown = value if not isinstance(value, str) else repr(value)
+        super().__init__(f"{key} = {shown}: {reason}" if key else reason)
+
+
+# ------------------------------------------------------------------ conventions (enums)
+class GeometryKind(str, enum.Enum):
+    """Where the muscle surface comes from.
+
+    ``muscle``: the paper's typical muscle, a generalized cylinder made by
+    :mod:`muscle_fenics.meshes.cylinder`; ``box``: an axis-aligned box for verification;
+    ``surface``: any closed triangle surface file that meshio reads (STL, OBJ, VTK, PLY).
+    """
+
+    MUSCLE = "muscle"
+    BOX = "box"
+    SURFACE = "surface"
+
+
+class Tissue(str, enum.Enum):
+    """Which matrix law a region uses (the paper's muscle and tendon parameter sets)."""
+
+    MUSCLE = "muscle"
+    TENDON = "tendon"
+
+
+class Volumetric(str, enum.Enum):
+    """How the volumetric term K/2 (J-1)² is integrated on the trilinear hexes.
+
+    ``reduced``: selective reduced integration, one point per hex for the volumetric term and
+    2×2×2 Gauss points for the deviatoric one (locking-free, the default); ``full``: the plain
+    penalty, everything at 2×2×2 points (locks for K ≫ C10; kept for comparison).
+    """
+
+    REDUCED = "reduced"
+    FULL = "full"
+
+
+class BoundaryKind(str, enum.Enum):
+    """Dirichlet conditions.
+
+    ``roller`` (box): x = 0 face held in x, the line x = y = 0 in y and the line x = z = 0 in z
+    (no rigid motion, free lateral contraction), x max face displaced in x to the stretch.
+    ``clamped`` (box): x = 0 face fixed, x max face displaced in x to the stretch and held in
+    y and z. ``fixed_ends`` (muscle, surface): the grid nodes at each end of the long (x) axis,
+    within ``boundary.end_depth`` of the extreme node plane, fixed (the tendon extremities).
+    """
+
+    ROLLER = "roller"
+    CLAMPED = "clamped"
+    FIXED_ENDS = "fixed_ends"
+
+
+class Scheme(str, enum.Enum):
+    """Time discretisation.
+
+    ``linearized``: backward Euler with one Newton iteration per step (SOFA's implicit Euler);
+    ``newton``: backward Euler iterated to convergence; ``quasistatic``: no inertia, each step
+    an equilibrium at the step's load.
+    """
+
+    LINEARIZED = "linearized"
+    NEWTON = "newton"
+    QUASISTATIC = "quasistatic"
+
+
+class Preconditioner(str, enum.Enum):
+    """Preconditioner of the MINRES solves (symmetric ones only: MINRES needs an SPD one).
+
+    ``auto`` picks by measurement (see README): ``sor`` (symmetric SOR) for the dynamic schemes,
+    ``lu`` (a direct factorisation, making MINRES converge in one iteration) for quasi-static
+    solves, whose stiffness alone is too ill-conditioned for 50 MINRES iterations at K/C10 ≈ 8000.
+    """
+
+    AUTO = "auto"
+    JACOBI = "jacobi"
+    SOR = "sor"
+    GAMG = "gamg"
+    LU = "lu"
+
+
+class LoadKind(str, enum.Enum):
+    """``point``: a force (N) at a point, embedded in the grid (mapped up with Jᵀf);
+    ``area``: a traction (Pa) on the grid's boundary faces whose centres lie in a box region."""
+
+    POINT = "point"
+    AREA = "area"
+
+
+# ------------------------------------------------------------------ field helpers
+def _key(default, doc: str, check=None, length: int | None = None):
+    """A schema field: default, documentation, optional check (value -> reason or None)."""
+    meta = {"doc": doc, "check": check, "length": length}
+    if isinstance(default, (list, dict)):  # pragma: no cover - guarded by review
+        raise TypeError("mutable default")
+    if dataclasses.is_dataclass(default):
+        return field(default_factory=lambda: default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _unit_interval(v):
+    return None if 0.0 <= v <= 1.0 else "must be in [0, 1]"
+
+
+def _at_least(n):
+    def check(v):
+        return None if v >= n else f"must be >= {n}"
+
+    return check
+
+
+def _all_positive(v):
+    return None if all(x > 0 for x in v) else "every entry must be > 0"
+
+
+def _cells_check(v):
+    if isinstance(v, int):
+        return None if v >= 1 else "must be >= 1"
+    return None if all(n >= 1 for n in v) else "every entry must be >= 1"
+
+
+# ------------------------------------------------------------------ sections
+@dataclass(frozen=True, slots=True)
+class GeometrySection:
+    kind: GeometryKind = _key(GeometryKind.MUSCLE, "muscle | box | surface")
+    size: tuple[float, float, float] = _key(
+        (0.03, 0.01, 0.01), "box edge lengths [x, y, z] in m (box)", _all_positive, 3
+    )
+    length: float = _key(0.10, "muscle length along x, tendon tip to tendon tip, m", _positive)
+    belly_radius: float = _key(0.02, "largest radius of the belly, m", _positive)
+    tendon_radius: float = _key(0.0085, "radius of the tendons, m", _positive)
+    tendon_length: float = _key(
+        0.015,
+        "length of tendon tissue at each end along x, m (muscle, surface; 0 = all belly)",
+        _non_negative,
+    )
+    n_axial: int = _key(64, "surface rings along the muscle", _at_least(4))
+    n_around: int = _key(48, "surface vertices around each ring", _at_least(6))
+    file: str = _key("", "closed triangle surface file read with meshio (surface)")
+    scale: float = _key(1.0, "factor from the surface file's unit to m (1e-3 for mm)", _positive)
+
+
+@dataclass(frozen=True, slots=True)
+class GridSection:
+    cells: int | tuple[int, int, int] = _key(
+        18,
+        "target number of hexes (the rasteriser picks the spacing), or [nx, ny, nz] (box)",
+        _cells_check,
+        3,
+    )
+    samples: int = _key(
+        8, "sub-samples per direction in each Gauss point's octant (volume fractions)",
+        _at_least(1),
+    )
+    volumetric: Volumetric = _key(Volumetric.REDUCED, "reduced (locking-free) | full")
+
+
+@dataclass(frozen=True, slots=True)
+class LawSection:
+    """One matrix law, in Pa (see :class:`muscle_fenics.materials.MatrixLaw`)."""
+
+    C10: float = _key(0.0, "Pa")
+    C01: float = _key(0.0, "Pa")
+    C20: float = _key(0.0, "Pa")
+    C02: float = _key(0.0, "Pa")
+    C11: float = _key(0.0, "Pa")
+    K: float = _key(0.0, "bulk penalty, Pa", _positive)
+
+    def law(self) -> MatrixLaw:
+        return MatrixLaw(self.C10, self.C01, self.C20, self.C02, self.C11, self.K)
+
+
+def _law_section(law: MatrixLaw) -> LawSection:
+    return LawSection(law.C10, law.C01, law.C20, law.C02, law.C11, law.K)
+
+
+@dataclass(frozen=True, slots=True)
+class MaterialsSection:
+    matrix: Tissue = _key(Tissue.MUSCLE, "law of a box: muscle | tendon (box only)")
+    density: float = _key(1060.0, "mass density, kg/m³", _positive)
+    muscle: LawSection = _key(_law_section(MUSCLE), "muscle belly law (Pa)")
+    tendon: LawSection = _key(_law_section(TENDON), "tendon law (Pa)")
+
+
+@dataclass(frozen=True, slots=True)
+class LoadSection:
+    kind: LoadKind = _key(LoadKind.POINT, "point | area")
+    position: tuple[float, float, float] = _key((0.0, 0.0, 0.0), "point, m (point)", None, 3)
+    force: tuple[float, float, float] = _key((0.0, 0.0, 0.0), "force, N (point)", None, 3)
+    region_min: tuple[float, float, float] = _key(
+        (-1e30, -1e30, -1e30), "lower corner of the faces' region, m (area)", None, 3
+    )
+    region_max: tuple[float, float, float] = _key(
+        (1e30, 1e30, 1e30), "upper corner of the faces' region, m (area)", None, 3
+    )
+    traction: tuple[float, float, float] = _key(
+        (0.0, 0.0, 0.0), "traction on the reference faces, Pa (area)", None, 3
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class BoundarySection:
+    kind: BoundaryKind | None = _key(
+        None, "roller | clamped (box) | fixed_ends (muscle, surface; the default there)"
+    )
+    stretch: float = _key(1.0, "stretch λ imposed at x max (box)", _positive)
+    ramp_time: float | None = _key(
+        None, "time over which stretch and loads grow linearly from 0, s (default t_end)",
+        _non_negative,
+    )
+    end_depth: float = _key(
+        0.0, "depth of the fixed region at each end beyond the extreme node plane, m",
+        _non_negative,
+    )
+    loads: tuple[LoadSection, ...] = _key((), "[[boundary.loads]] tables")
+
+
+@dataclass(frozen=True, slots=True)
+class ActivationSection:
+    constant: float = _key(0.0, "activation a(t) = constant, in [0, 1]", _unit_interval)
+
+
+@dataclass(frozen=True, slots=True)
+class SolverSection:
+    scheme: Scheme = _key(Scheme.LINEARIZED, "linearized | newton | quasistatic")
+    dt: float = _key(1e-3, "time step, s", _positive)
+    t_end: float = _key(0.1, "end time, s", _positive)
+    pc: Preconditioner = _key(Preconditioner.AUTO, "auto | jacobi | sor | gamg | lu")
+    ksp_max_it: int = _key(50, "MINRES iteration cap (the paper: 50)", _at_least(1))
+    ksp_rtol: float = _key(1e-8, "MINRES relative tolerance (the paper: 1e-8)", _positive)
+    newton_max_it: int = _key(25, "Newton iteration cap (newton, quasistatic)", _at_least(1))
+    newton_rtol: float = _key(1e-9, "Newton relative residual tolerance", _positive)
+    newton_atol: float = _key(1e-9, "Newton absolute residual tolerance, N", _positive)
+    max_cutbacks: int = _key(6, "times a failed step is retried with dt halved", _non_negative)
+    rayleigh_mass: float = _key(0.0, "Rayleigh damping α (C = αM + βK), 1/s", _non_negative)
+    rayleigh_stiffness: float = _key(0.0, "Rayleigh damping β, s", _non_negative)
+
+
+@dataclass(frozen=True, slots=True)
+class OutputSection:
+    fields_every: int = _key(
+        1, "write fields.xdmf every this many steps (0: only the initial state)", _non_negative
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Scene:
+    """A validated, frozen scene. ``path`` is the file it came from (None if built in code)."""
+
+    geometry: GeometrySection = _key(GeometrySection(), "[geometry]")
+    grid: GridSection = _key(GridSection(), "[grid]")
+    materials: MaterialsSection = _key(MaterialsSection(), "[materials]")
+    boundary: BoundarySection = _key(BoundarySection(), "[boundary]")
+    activation: ActivationSection = _key(ActivationSection(), "[activation]")
+    solver: SolverSection = _key(SolverSection(), "[solver]")
+    output: OutputSection = _key(OutputSection(), "[output]")
+    path: Path | None = None
+
+    @property
+    def boundary_kind(self) -> BoundaryKind:
+        """The boundary kind in force (scenes may leave it to the geometry's default)."""
+        if self.boundary.kind is not None:
+            return self.boundary.kind
+        if self.geometry.kind == GeometryKind.BOX:
+            return BoundaryKind.ROLLER
+        return BoundaryKind.FIXED_ENDS
+
+    @property
+    def ramp_time(self) -> float:
+        return self.solver.t_end if self.boundary.ramp_time is None else self.boundary.ramp_time
+
+    @property
+    def surface_file(self) -> Path:
+        p = Path(self.geometry.file)
+        if not p.is_absolute() and self.path is not None:
+            p = self.path.parent / p
+        return p
+
+
+# ------------------------------------------------------------------ generic validation
+def _type_name(tp) -> str:
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        return " | ".join(repr(m.value) for m in tp)
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(value, tp, path: str, length: int | None):
+    """Convert a TOML value to the annotated type ``tp`` or raise SceneError."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(tp) if a is not type(None)]
+        errors = []
+        for option in options:
+            try:
+                return _convert(value, option, path, length)
+            except SceneError as exc:
+                errors.append(exc.reason)
+        raise SceneError(path, value, " or ".join(errors))
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise SceneError(path, value, "must be an array")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{path}[{i}]", None) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise SceneError(path, value, f"must be an array of {len(args)} numbers")
+        return tuple(_convert(v, a, f"{path}[{i}]", None) for i, (v, a) in enumerate(zip(value, args)))
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise SceneError(path, value, "must be a table")
+        return _build(tp, value, path)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        try:
+            return tp(value)
+        except ValueError:
+            raise SceneError(path, value, f"must be one of {_type_name(tp)}") from None
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise SceneError(path, value, "must be true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SceneError(path, value, "must be an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SceneError(path, value, "must be a number")
+        if value != value or value in (float("inf"), float("-inf")):
+            raise SceneError(path, value, "must be finite")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise SceneError(path, value, "must be a string")
+        return value
+    raise TypeError(f"unsupported schema type {tp}")  # pragma: no cover
+
+
+def _build(cls, table: dict, prefix: str, base=None):
+    """Build ``cls`` from ``table``; keys absent from the table keep ``base``'s values."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "path"}
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
+        known = ", ".join(fields)
+        raise SceneError(key, table[unknown[0]], f"unknown key (known here: {known})")
+    kwargs = {}
+    for name, f in fields.items():
+        if name not in table:
+            continue
+        path = f"{prefix}.{name}" if prefix else name
+        if dataclasses.is_dataclass(hints[name]) and isinstance(table[name], dict):
+            value = _build(hints[name], table[name], path, base=f.default_factory())
+        else:
+            value = _convert(table[name], hints[name], path, f.metadata.get("length"))
+        check = f.metadata.get("check")
+        if check is not None and value is not None:
+            reason = check(value)
+            if reason:
+                raise SceneError(path, table[name], reason)
+        kwargs[name] = value
+    return cls(**kwargs) if base is None else dataclasses.replace(base, **kwargs)
+
+
+def _cross_checks(scene: Scene) -> None:
+    """Checks that involve more than one key."""
+    g, b = scene.geometry, scene.boundary
+    for tissue in ("muscle", "tendon"):
+        section = getattr(scene.materials, tissue)
+        try:
+            section.law()
+        except ValueError as exc:
+            name = str(exc).split(" ")[0]
+            key = f"materials.{tissue}.{name}" if hasattr(section, name) else f"materials.{tissue}"
+            raise SceneError(key, getattr(section, name, ""), str(exc).split(": ", 1)[-1]) from None
+    box = g.kind == GeometryKind.BOX
+    if isinstance(scene.grid.cells, tuple) and not box:
+        raise SceneError("grid.cells", list(scene.grid.cells), "[nx, ny, nz] is for box scenes")
+    if b.kind in (BoundaryKind.ROLLER, BoundaryKind.CLAMPED) and not box:
+        raise SceneError("boundary.kind", b.kind.value, "roller and clamped are for box scenes")
+    if b.kind == BoundaryKind.FIXED_ENDS and box:
+        raise SceneError("boundary.kind", b.kind.value, "a box takes roller or clamped")
+    if b.stretch != 1.0 and not box:
+        raise SceneError("boundary.stretch", b.stretch, "a prescribed stretch is for box scenes")
+    if g.kind == GeometryKind.MUSCLE:
+        if g.tendon_radius > g.belly_radius:
+            raise SceneError("geometry.tendon_radius", g.tendon_radius,
+                             f"must be <= geometry.belly_radius = {g.belly_radius}")
+        if 2 * g.tendon_length >= g.length:
+            raise SceneError("geometry.tendon_length", g.tendon_length,
+                             f"two tendons must be shorter than geometry.length = {g.length}")
+    if g.kind == GeometryKind.SURFACE:
+        if not g.file:
+            raise SceneError("geometry.file", g.file, "a surface scene needs a surface file")
+        if not scene.surface_file.is_file():
+            raise SceneError("geometry.file", g.file, f"no such file ({scene.surface_file})")
+    if scene.solver.dt > scene.solver.t_end:
+        raise SceneError("solver.dt", scene.solver.dt,
+                         f"must be <= solver.t_end = {scene.solver.t_end}")
+    for i, load in enumerate(b.loads):
+        if load.kind == LoadKind.AREA and any(
+            lo >= hi for lo, hi in zip(load.region_min, load.region_max)
+        ):
+            raise SceneError(f"boundary.loads[{i}].region_max", list(load.region_max),
+                             "must exceed region_min in every direction")
+
+
+def scene_from_dict(data: dict, path: Path | None = None) -> Scene:
+    """Validate a parsed TOML document and return the frozen scene."""
+    scene = _build(Scene, data, "")
+    scene = dataclasses.replace(scene, path=path)
+    _cross_checks(scene)
+    return scene
+
+
+def parse_override(text: str) -> tuple[list[str], object]:
+    """``"solver.dt=1e-3"`` -> (["solver", "dt"], 0.001). Bare words become strings."""
+    if "=" not in text:
+        raise SceneError("--set", text, "must look like section.key=value")
+    key, raw = text.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise SceneError("--set", text, "must look like section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return parts, value
+
+
+def apply_overrides(data: dict, overrides: typing.Sequence[str]) -> dict:
+    """Return a copy of ``data`` with each ``section.key=value`` override applied."""
+    import copy
+
+    data = copy.deepcopy(data)
+    for text in overrides:
+        parts, value = parse_override(text)
+        node = data
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise SceneError(".".join(parts[: i + 1]), child, "is not a table")
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def load_scene(path: str | Path, overrides: typing.Sequence[str] = ()) -> Scene:
+    """Read, override and validate a scene file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SceneError("", str(path), f"cannot read scene file {path}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError("", str(path), f"{path} is not valid TOML: {exc}") from None
+    return scene_from_dict(apply_overrides(data, overrides), path.resolve())

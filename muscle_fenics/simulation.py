@@ -1,0 +1,224 @@
+"""From a scene to a run: geometry → grid → models → stepper → outputs.
+
+:func:`build` assembles exactly the models the scene names (today: the matrix, and loads when
+the scene has any) and returns a :class:`Simulation`; :meth:`Simulation.run` steps it and
+writes forces.csv, summary.json and fields.xdmf into the output folder.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import dolfinx
+import numpy as np
+
+from muscle_fenics.boundary import Boundary
+from muscle_fenics.grid import Grid, Raster, rasterise
+from muscle_fenics.materials import MatrixLaw
+from muscle_fenics.matrix import Matrix
+from muscle_fenics.output import FieldsWriter, ForcesWriter, write_summary
+from muscle_fenics.scene import GeometryKind, Scene, Scheme, Tissue
+from muscle_fenics.stepper import Physics, SolverOptions, Stepper, StepFailure
+from muscle_fenics.surface import Surface, load_surface
+
+
+def make_surface(scene: Scene) -> Surface:
+    """The closed muscle surface the scene describes (m)."""
+    g = scene.geometry
+    if g.kind == GeometryKind.BOX:
+        from muscle_fenics.meshes.box import box_surface
+
+        return Surface(*box_surface(g.size))
+    if g.kind == GeometryKind.MUSCLE:
+        from muscle_fenics.meshes.cylinder import generalized_cylinder
+
+        return Surface(
+            *generalized_cylinder(
+                g.length, g.belly_radius, g.tendon_radius, g.tendon_length, g.n_axial, g.n_around
+            )
+        )
+    return load_surface(scene.surface_file, g.scale)
+
+
+def tissue_classifier(scene: Scene, surface: Surface):
+    """points -> True where tendon: the whole box for a tendon box; the first and last
+    ``geometry.tendon_length`` along x for muscle and surface geometries."""
+    g = scene.geometry
+    if g.kind == GeometryKind.BOX:
+        tendon = scene.materials.matrix == Tissue.TENDON
+        return lambda p: np.full(len(p), tendon)
+    lo, hi = surface.bounds
+    tl = g.tendon_length
+    return lambda p: (p[:, 0] < lo[0] + tl) | (p[:, 0] > hi[0] - tl)
+
+
+def make_raster(scene: Scene, surface: Surface) -> Raster:
+    return rasterise(
+        surface, scene.grid.cells, scene.grid.samples, tissue_classifier(scene, surface)
+    )
+
+
+@dataclass
+class Simulation:
+    scene: Scene
+    surface: Surface
+    grid: Grid
+    u: dolfinx.fem.Function
+    boundary: Boundary
+    stepper: Stepper
+    models: list[str]
+    setup_s: float
+
+    @property
+    def n_dofs(self) -> int:
+        imap = self.u.function_space.dofmap.index_map
+        return imap.size_global * 3
+
+    def activation(self, t: float) -> float:
+        return self.scene.activation.constant
+
+    def tendon_forces(self) -> dict[str, float]:
+        return self.boundary.end_forces(self.stepper.internal_force())
+
+    def run(self, out: Path, progress: bool = True) -> dict:
+        """Step from 0 to t_end, writing outputs as it goes; returns the summary."""
+        comm = self.grid.comm
+        out = Path(out)
+        if comm.rank == 0:
+            out.mkdir(parents=True, exist_ok=True)
+        comm.barrier()
+        scene, solver = self.scene, self.scene.solver
+        n_target = max(1, round(solver.t_end / solver.dt))
+        times = np.linspace(0.0, solver.t_end, n_target + 1)
+        forces = ForcesWriter(out / "forces.csv", comm)
+        fields = FieldsWriter(out / "fields.xdmf", self.grid, self.u)
+        summary = self._summary_base()
+        peak, final, n_steps, status, message = 0.0, 0.0, 0, "ok", ""
+        bar = _progress(n_target, progress and comm.rank == 0)
+        t_start = time.perf_counter()
+        try:
+            fields.write(0.0)
+            for k in range(n_target):
+                reports = self.stepper.advance(float(times[k]), float(times[k + 1]))
+                for rep in reports:
+                    f = self.tendon_forces()
+                    final = f["insertion"]
+                    peak = max(peak, abs(final))
+                    forces.row({
+                        "time_s": rep.t, "activation": self.activation(rep.t),
+                        "tendon_force_N": f["insertion"], "origin_force_N": f["origin"],
+                        "newton_iterations": rep.newton_iterations,
+                        "ksp_iterations": rep.ksp_iterations, "dt_s": rep.dt,
+                    })
+                    n_steps += 1
+                every = scene.output.fields_every
+                if every and ((k + 1) % every == 0 or k + 1 == n_target):
+                    fields.write(float(times[k + 1]))
+                if bar:
+                    bar.update(1)
+        except StepFailure as exc:
+            status, message = "failed", str(exc)
+        except (ValueError, RuntimeError) as exc:
+            status, message = "failed", f"{type(exc).__name__}: {exc}"
+        finally:
+            wall = time.perf_counter() - t_start
+            if bar:
+                bar.close()
+            forces.close()
+            fields.close()
+            summary.update(
+                n_steps=n_steps, wall_s=wall, steps_per_s=n_steps / wall if wall > 0 else 0.0,
+                newton_iterations=self.stepper.total_newton,
+                ksp_iterations=self.stepper.total_ksp,
+                final_tendon_force_N=final, peak_tendon_force_N=peak,
+                status=status, message=message or "completed",
+            )
+            write_summary(out / "summary.json", summary, comm)
+        return summary
+
+    def _summary_base(self) -> dict:
+        s, r = self.scene, self.grid.raster
+        return {
+            "scene": str(s.path) if s.path else None,
+            "n_cells": r.n_cells,
+            "n_dofs": self.n_dofs,
+            "n_ranks": self.grid.comm.size,
+            "models": self.models,
+            "scheme": s.solver.scheme.value,
+            "dt_s": s.solver.dt,
+            "t_end_s": s.solver.t_end,
+            "preconditioner": self.stepper.options.pc_type,
+            "volumetric": s.grid.volumetric.value,
+            "grid_spacing_m": [float(h) for h in r.spacing],
+            "surface_volume_m3": self.surface.volume,
+            "material_volume_m3": r.material_volume,
+            "setup_s": self.setup_s,
+        }
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="step", desc="muscle-fenics", leave=False, mininterval=0.5)
+
+
+def build(scene: Scene, comm=None) -> Simulation:
+    """Assemble the models the scene names on its rasterised grid."""
+    from mpi4py import MPI
+
+    comm = comm or MPI.COMM_WORLD
+    t0 = time.perf_counter()
+    surface = make_surface(scene)
+    grid = Grid(comm, make_raster(scene, surface))
+    V = dolfinx.fem.VectorFunctionSpace(grid.mesh, ("Lagrange", 1))
+    u = dolfinx.fem.Function(V, name="displacement")
+    laws: dict[str, MatrixLaw] = {
+        "muscle": scene.materials.muscle.law(),
+        "tendon": scene.materials.tendon.law(),
+    }
+    matrix = Matrix(grid, laws, scene.grid.volumetric)
+    boundary = Boundary(scene, V, u)
+    energy = matrix.energy(u)
+    models = ["matrix"]
+    external = boundary.external_energy()
+    if external is not None:
+        energy = energy - external
+        models.append("area_loads")
+    vector_terms = []
+    if boundary.has_point_loads:
+        vector_terms.append(_PointLoads(boundary))
+        models.append("point_loads")
+    solver = scene.solver
+    dynamic = solver.scheme != Scheme.QUASISTATIC
+    physics = Physics(
+        u=u, energy=energy, bcs=boundary.bcs, update=boundary.update,
+        mass_density=matrix.mass_density(scene.materials.density) if dynamic else None,
+        vector_terms=vector_terms,
+    )
+    options = SolverOptions(
+        scheme=solver.scheme, pc=solver.pc, ksp_max_it=solver.ksp_max_it,
+        ksp_rtol=solver.ksp_rtol, newton_max_it=solver.newton_max_it,
+        newton_rtol=solver.newton_rtol, newton_atol=solver.newton_atol,
+        max_cutbacks=solver.max_cutbacks, rayleigh_mass=solver.rayleigh_mass,
+        rayleigh_stiffness=solver.rayleigh_stiffness,
+    )
+    if dynamic:
+        models.append("inertia")
+    stepper = Stepper(physics, options, solver.dt)
+    boundary.update(0.0)
+    return Simulation(scene, surface, grid, u, boundary, stepper, models,
+                      time.perf_counter() - t0)
+
+
+class _PointLoads:
+    """Point loads as a residual vector term (−s(t) Jᵀ f; no stiffness)."""
+
+    def __init__(self, boundary: Boundary):
+        self.boundary = boundary
+
+    def add_residual(self, b_local: np.ndarray) -> None:
+        self.boundary.add_point_loads(b_local)

@@ -1,0 +1,195 @@
+"""Closed triangle surfaces: validation, exact enclosed volume, robust inside test.
+
+A :class:`Surface` is a watertight, consistently oriented triangle mesh (every undirected edge
+shared by exactly two triangles, every directed edge used once), oriented with outward normals.
+Its enclosed volume is exact for the polyhedron (divergence theorem)
+
+    V = 1/6 Σ_t  a_t · (b_t × c_t).
+
+Inside test: a point p is inside iff a ray from p in +z crosses the surface an odd number of
+times (Jordan). Crossings are found from the triangles' xy projections with 2D barycentric
+coordinates; candidate triangles come from a uniform xy bucket grid, so the cost is linear in
+points and triangles. The ray's xy is moved by a fixed tiny offset (1e-9 of the surface's size
+times irrational factors) so that it never passes exactly through a projected edge or vertex,
+which makes the parity count robust for grid-aligned geometry such as boxes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+class SurfaceError(ValueError):
+    """A surface that is not a closed, consistently oriented triangle mesh."""
+
+
+@dataclass(frozen=True, slots=True)
+class Surface:
+    """Closed triangle surface (m). Validated and oriented outward on construction."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+
+    def __post_init__(self):
+        v = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        t = np.ascontiguousarray(self.triangles, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
+            raise SurfaceError(f"vertices must be an (n >= 4, 3) array, got shape {v.shape}")
+        if t.ndim != 2 or t.shape[1] != 3 or len(t) < 4:
+            raise SurfaceError(f"triangles must be an (m >= 4, 3) array, got shape {t.shape}")
+        if not np.all(np.isfinite(v)):
+            raise SurfaceError("vertices contain NaN or infinite coordinates")
+        if t.min() < 0 or t.max() >= len(v):
+            raise SurfaceError("triangle indices out of range of the vertices")
+        edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        open_edges = int(np.count_nonzero(counts == 1))
+        if open_edges:
+            raise SurfaceError(f"surface is not closed: {open_edges} edges belong to one triangle")
+        if np.any(counts != 2):
+            raise SurfaceError(
+                f"surface is not manifold: {int(np.count_nonzero(counts > 2))} edges are shared "
+                "by more than two triangles"
+            )
+        directed = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+        if len(np.unique(directed, axis=0)) != len(directed):
+            raise SurfaceError("surface triangles are not consistently oriented")
+        signed = _signed_volume(v, t)
+        if abs(signed) <= 1e-14 * np.ptp(v, axis=0).prod():
+            raise SurfaceError("surface encloses no volume")
+        if signed < 0:
+            t = t[:, [0, 2, 1]].copy()
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "triangles", t)
+
+    @property
+    def volume(self) -> float:
+        """Exact enclosed volume, m³."""
+        return _signed_volume(self.vertices, self.triangles)
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.vertices.min(axis=0), self.vertices.max(axis=0)
+
+    def inside(self, points: np.ndarray, chunk: int = 200_000) -> np.ndarray:
+        """Boolean mask: which of ``points`` (n, 3) lie inside the surface."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.empty(len(points), dtype=bool)
+        index = _BucketIndex(self)
+        for start in range(0, len(points), chunk):
+            out[start:start + chunk] = index.inside(points[start:start + chunk])
+        return out
+
+
+def _signed_volume(v: np.ndarray, t: np.ndarray) -> float:
+    a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+class _BucketIndex:
+    """Triangles (with non-degenerate xy projection) bucketed on a uniform xy grid."""
+
+    def __init__(self, surface: Surface):
+        v, t = surface.vertices, surface.triangles
+        lo, hi = surface.bounds
+        size = float(np.max(hi - lo))
+        self.offset = size * 1e-9 * np.array([np.sqrt(2.0) - 1.0, np.sqrt(3.0) - 1.0])
+        a, b, c = (v[t[:, k]] for k in range(3))
+        area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+        keep = np.abs(area2) > 1e-300
+        self.a, self.b, self.c, self.area2 = a[keep], b[keep], c[keep], area2[keep]
+        n_tri = len(self.a)
+        nb = max(1, int(np.sqrt(n_tri)))
+        self.lo = lo[:2] - 1e-6 * size
+        self.h = (hi[:2] - lo[:2] + 2e-6 * size) / nb
+        self.nb = nb
+        tri_xy = np.stack([self.a[:, :2], self.b[:, :2], self.c[:, :2]])
+        i0 = self._bucket(tri_xy.min(axis=0))
+        i1 = self._bucket(tri_xy.max(axis=0))
+        # enumerate every (bucket, triangle) pair the triangle's xy box covers
+        span = i1 - i0 + 1
+        counts = span[:, 0] * span[:, 1]
+        tri = np.repeat(np.arange(n_tri), counts)
+        local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        bx = i0[tri, 0] + local % span[tri, 0]
+        by = i0[tri, 1] + local // span[tri, 0]
+        bucket = bx * nb + by
+        order = np.argsort(bucket, kind="stable")
+        self.tri_sorted = tri[order]
+        self.start = np.searchsorted(bucket[order], np.arange(nb * nb + 1))
+
+    def _bucket(self, xy: np.ndarray) -> np.ndarray:
+        return np.clip(((xy - self.lo) / self.h).astype(np.int64), 0, self.nb - 1)
+
+    def inside(self, p: np.ndarray) -> np.ndarray:
+        """Parity of +z ray crossings, computed once per distinct xy column of ``p``."""
+        columns, column_of = np.unique(p[:, :2], axis=0, return_inverse=True)
+        column_of = column_of.reshape(-1)
+        hit_column, hit_z = self._crossings(columns + self.offset)
+        if len(hit_z) == 0:
+            return np.zeros(len(p), dtype=bool)
+        z_lo = min(hit_z.min(), p[:, 2].min())
+        z_span = 1.0001 * (max(hit_z.max(), p[:, 2].max()) - z_lo) + 1e-300
+        hit_key = np.sort(hit_column + (hit_z - z_lo) / z_span)
+        point_key = column_of + (p[:, 2] - z_lo) / z_span
+        column_end = np.searchsorted(hit_key, np.arange(1, len(columns) + 1), side="left")
+        above = column_end[column_of] - np.searchsorted(hit_key, point_key, side="right")
+        return (above % 2) == 1
+
+    def _crossings(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(column index, z) of every crossing of the vertical lines through ``xy``."""
+        ij = self._bucket(xy)
+        bucket = ij[:, 0] * self.nb + ij[:, 1]
+        first, last = self.start[bucket], self.start[bucket + 1]
+        n_cand = last - first
+        column = np.repeat(np.arange(len(xy)), n_cand)
+        local = np.arange(n_cand.sum()) - np.repeat(np.cumsum(n_cand) - n_cand, n_cand)
+        tri = self.tri_sorted[first[column] + local]
+        a, b, c, d = self.a[tri], self.b[tri], self.c[tri], self.area2[tri]
+        q = xy[column]
+        w1 = ((q[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+              - (q[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) / d
+        w2 = ((b[:, 0] - a[:, 0]) * (q[:, 1] - a[:, 1])
+              - (b[:, 1] - a[:, 1]) * (q[:, 0] - a[:, 0])) / d
+        w0 = 1.0 - w1 - w2
+        hit = (w0 > 0) & (w1 > 0) & (w2 > 0)
+        z = w0 * a[:, 2] + w1 * b[:, 2] + w2 * c[:, 2]
+        return column[hit], z[hit]
+
+
+def load_surface(path: str | Path, scale: float = 1.0) -> Surface:
+    """Read a closed triangle surface with meshio (STL, OBJ, VTK, PLY, ...), scaled to m."""
+    import meshio
+
+    path = Path(path)
+    try:
+        mesh = meshio.read(path)
+    except Exception as exc:  # meshio raises many types for unreadable files
+        raise SurfaceError(f"cannot read surface file {path}: {exc}") from None
+    tris = [c.data for c in mesh.cells if c.type == "triangle"]
+    if not tris:
+        raise SurfaceError(f"surface file {path} holds no triangles")
+    vertices, triangles = _merge_duplicate_vertices(
+        np.asarray(mesh.points, dtype=np.float64)[:, :3] * scale, np.concatenate(tris)
+    )
+    return Surface(vertices, triangles)
+
+
+def _merge_duplicate_vertices(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """STL stores each triangle's corners separately: merge coincident vertices."""
+    tol = 1e-9 * max(float(np.ptp(v, axis=0).max()), 1e-300)
+    keys = np.round(v / tol).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    return v[first], inverse.reshape(-1)[t]
+
+
+def save_surface(surface: Surface, path: str | Path) -> None:
+    """Write the surface with meshio; the format follows the file suffix."""
+    import meshio
+
+    meshio.write(
+        str(path), meshio.Mesh(surface.vertices, [("triangle", surface.triangles)])
+    )
