@@ -24,7 +24,7 @@ import numpy as np
 import ufl
 
 from muscle_fenics.embedding import Embedding
-from muscle_fenics.scene import BoundaryKind, LoadKind, Scene
+from muscle_fenics.scene import BoundaryKind, LoadKind, Scene, SceneError
 
 
 def ramp(t: float, t_ramp: float) -> float:
@@ -113,11 +113,18 @@ class Boundary:
             return None
         mesh = self.mesh
         indices, values = [], []
+        mesh.topology.create_connectivity(2, 3)
+        boundary = dolfinx.mesh.exterior_facet_indices(mesh.topology)
+        centres = dolfinx.mesh.compute_midpoints(mesh, 2, boundary)
         for k, ld in enumerate(loads):
             lo, hi = np.array(ld.region_min), np.array(ld.region_max)
-            facets = dolfinx.mesh.locate_entities_boundary(
-                mesh, 2, lambda p, lo=lo, hi=hi: np.all((p >= lo[:, None]) & (p <= hi[:, None]), 0)
-            )
+            facets = boundary[np.all((centres >= lo) & (centres <= hi), axis=1)]
+            if mesh.comm.allreduce(len(facets)) == 0:
+                raise SceneError(
+                    f"boundary.loads[{k}].region_min", list(ld.region_min),
+                    f"the region up to region_max = {list(ld.region_max)} holds no boundary "
+                    "face centre of the grid",
+                )
             indices.append(facets)
             values.append(np.full(len(facets), k + 1, dtype=np.int32))
         idx = np.concatenate(indices)

@@ -5,12 +5,20 @@
 - MINRES that stops at its iteration cap must not abort SNES: ``setMaxKSPFailures`` is raised
   and the cap is treated as an inexact Newton step.
 - Reasons are turned into names for messages.
+- DOLFINx 0.5.2 / FFCx 0.5.0 miscompute a cell integral that mixes quadrature rules of
+  different degree when Quadrature-element coefficients are involved (measured: the residual of
+  φ_m Ψ_dev dx₂ + φ̄_m Ψ_vol dx₁ + φ̄_t Ψ_vol dx₁ differs from the sum of its terms by 2e-4,
+  relative). Forms are therefore split into one form per quadrature degree
+  (:func:`split_by_quadrature_degree`) and the parts are assembled into one vector/matrix.
 """
 
 from __future__ import annotations
 
 import itertools
 
+import dolfinx
+import dolfinx.fem.petsc
+import ufl
 from petsc4py import PETSc
 
 _prefix_counter = itertools.count()
@@ -81,10 +89,54 @@ def make_snes(
 
 def ksp_failed_hard(reason: int) -> bool:
     """A linear solve failure that is not merely the iteration cap (breakdown, NaN, ...)."""
-    return reason < 0 and reason != PETSc.KSP.ConvergedReason.DIVERGED_ITS
+    return reason < 0 and reason != PETSc.KSP.ConvergedReason.DIVERGED_MAX_IT
 
 
 ADD = PETSc.InsertMode.ADD
 INSERT = PETSc.InsertMode.INSERT
 REVERSE = PETSc.ScatterMode.REVERSE
 FORWARD = PETSc.ScatterMode.FORWARD
+
+
+def split_by_quadrature_degree(form: ufl.Form) -> list[ufl.Form]:
+    """The integrals of ``form`` grouped into one form per quadrature degree (see above)."""
+    groups: dict = {}
+    for itg in form.integrals():
+        key = (itg.integral_type(), itg.metadata().get("quadrature_degree"))
+        groups.setdefault(key, []).append(itg)
+    return [ufl.Form(itgs) for _, itgs in sorted(groups.items(), key=lambda kv: str(kv[0]))]
+
+
+class SplitForm:
+    """A UFL form compiled as one DOLFINx form per quadrature degree, assembled as their sum."""
+
+    def __init__(self, form: ufl.Form, jit_params=None):
+        self.parts = [
+            dolfinx.fem.form(part, jit_params=jit_params or {})
+            for part in split_by_quadrature_degree(form)
+        ]
+
+    def create_vector(self) -> PETSc.Vec:
+        return dolfinx.fem.petsc.create_vector(self.parts[0])
+
+    def create_matrix(self) -> PETSc.Mat:
+        return dolfinx.fem.petsc.create_matrix(self.parts[0])
+
+    def assemble_vector(self, b: PETSc.Vec) -> None:
+        """b += Σ parts (local, ghosts not accumulated)."""
+        for part in self.parts:
+            dolfinx.fem.petsc.assemble_vector(b, part)
+
+    def assemble_matrix(self, A: PETSc.Mat, bcs) -> None:
+        """A += Σ parts with BC rows/columns zeroed and 1 on their diagonal (not finalised).
+
+        DOLFINx inserts (not adds) the diagonal, so inserting it after every part is safe; a
+        flush separates the insert and add phases.
+        """
+        for part in self.parts:
+            dolfinx.fem.petsc.assemble_matrix(A, part, bcs, diagonal=1.0)
+            A.assemble(PETSc.Mat.AssemblyType.FLUSH)
+
+    def apply_lifting(self, b: PETSc.Vec, bcs, x0: PETSc.Vec, scale: float) -> None:
+        for part in self.parts:
+            dolfinx.fem.petsc.apply_lifting(b, [part], [bcs], x0=[x0], scale=scale)

@@ -342,6 +342,8 @@ def _convert(value, tp, path: str, length: int | None):
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list):
+            if dataclasses.is_dataclass(args[0]):
+                raise SceneError(path, value, f"must be an array of tables ([[{path}]])")
             raise SceneError(path, value, "must be an array")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(v, args[0], f"{path}[{i}]", None) for i, v in enumerate(value))

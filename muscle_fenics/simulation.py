@@ -7,6 +7,7 @@ writes forces.csv, summary.json and fields.xdmf into the output folder.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -120,8 +121,10 @@ class Simulation:
                     bar.update(1)
         except StepFailure as exc:
             status, message = "failed", str(exc)
-        except (ValueError, RuntimeError) as exc:
+        except Exception as exc:  # the run must end with a summary whatever went wrong
             status, message = "failed", f"{type(exc).__name__}: {exc}"
+            if os.environ.get("MUSCLE_FENICS_DEBUG"):
+                raise
         finally:
             wall = time.perf_counter() - t_start
             if bar:

@@ -74,7 +74,7 @@ class SolverOptions:
     def pc_type(self) -> str:
         if self.pc != Preconditioner.AUTO:
             return self.pc.value
-        return "lu" if self.scheme == Scheme.QUASISTATIC else "sor"
+        return "lu"
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,14 +118,13 @@ class Stepper:
             if options.rayleigh_stiffness > 0:
                 residual += options.rayleigh_stiffness * ufl.derivative(f_int, u, rate)
         jacobian = ufl.derivative(residual, u, du)
-        params = jit_params or {}
-        self.R = dolfinx.fem.form(residual, jit_params=params)
-        self.Jf = dolfinx.fem.form(jacobian, jit_params=params)
-        self.f_int_form = dolfinx.fem.form(f_int, jit_params=params)
-        self.A = dolfinx.fem.petsc.create_matrix(self.Jf)
-        self.b = dolfinx.fem.petsc.create_vector(self.R)
+        self.R = mp.SplitForm(residual, jit_params)
+        self.Jf = mp.SplitForm(jacobian, jit_params)
+        self.f_int_form = mp.SplitForm(f_int, jit_params)
+        self.A = self.Jf.create_matrix()
+        self.b = self.R.create_vector()
         self.x = u.vector.copy()
-        self.f_int = dolfinx.fem.petsc.create_vector(self.f_int_form)
+        self.f_int = self.f_int_form.create_vector()
         one = options.scheme == Scheme.LINEARIZED
         self.snes = mp.make_snes(
             self.comm, one, options.newton_max_it, options.newton_rtol, options.newton_atol,
@@ -147,18 +146,19 @@ class Stepper:
         self._set_state(x)
         with b.localForm() as bl:
             bl.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, self.R)
+        self.R.assemble_vector(b)
         if self.physics.vector_terms:
             with b.localForm() as bl:
                 for term in self.physics.vector_terms:
                     term.add_residual(bl.array)
-        dolfinx.fem.petsc.apply_lifting(b, [self.Jf], [self.physics.bcs], x0=[x], scale=-1.0)
+        self.Jf.apply_lifting(b, self.physics.bcs, x, -1.0)
         b.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
         dolfinx.fem.petsc.set_bc(b, self.physics.bcs, x, -1.0)
 
     def _J(self, snes, x, A, P) -> None:
+        self._set_state(x)
         A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, self.Jf, self.physics.bcs)
+        self.Jf.assemble_matrix(A, self.physics.bcs)
         A.assemble()
 
     # -------------------------------------------------------------- stepping
@@ -167,7 +167,7 @@ class Stepper:
         f = self.f_int
         with f.localForm() as fl:
             fl.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(f, self.f_int_form)
+        self.f_int_form.assemble_vector(f)
         if self.physics.vector_terms:
             with f.localForm() as fl:
                 for term in self.physics.vector_terms:
@@ -180,7 +180,10 @@ class Stepper:
     def _try(self, t: float, h: float) -> tuple[bool, str, int, int]:
         self.dt.value = h
         self.physics.update(t)
+        # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
         self.u_n.vector.copy(self.x)
+        if self.options.scheme != Scheme.LINEARIZED:
+            self.x.axpy(h, self.v_n.vector)
         self.snes.solve(None, self.x)
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
@@ -207,8 +210,7 @@ class Stepper:
             ok, why, its, lin = self._try(t + h, h)
             if not ok:
                 cuts += 1
-                self.u_n.vector.copy(self.physics.u.vector)
-                self.physics.u.x.scatter_forward()
+                self.physics.u.x.array[:] = self.u_n.x.array
                 if cuts > self.options.max_cutbacks:
                     raise StepFailure(
                         f"step to t = {t + h:.6g} s failed after {cuts - 1} dt cut-backs "
@@ -217,10 +219,9 @@ class Stepper:
                 h *= 0.5
                 continue
             self._set_state(self.x)
-            with self.v_n.vector.localForm() as vn, self.physics.u.vector.localForm() as un, \
-                    self.u_n.vector.localForm() as u0:
-                vn.array[:] = (un.array - u0.array) / h
-            self.physics.u.vector.copy(self.u_n.vector)
+            u, u_n, v_n = self.physics.u, self.u_n, self.v_n
+            v_n.x.array[:] = (u.x.array - u_n.x.array) / h  # ghosts of both are current
+            u_n.x.array[:] = u.x.array
             self.total_newton += its
             self.total_ksp += lin
             t += h

@@ -1,0 +1,33 @@
+"""Closed-form reference solutions, written independently of muscle_fenics' UFL code.
+
+Homogeneous uniaxial stretch of the polynomial law: F = diag(λ, μ, μ). The lateral stretch μ
+makes the lateral stress vanish, ∂W/∂μ (λ, μ) = 0 (W(λ, μ) = W(diag(λ, μ, μ))), and the nominal
+(first Piola) axial stress is P11 = ∂W/∂λ. Derivatives by complex step (exact to round-off).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import brentq
+
+
+def energy(lam, mu, C10, C01, C20, C02, C11, K):
+    """W(diag(λ, μ, μ)) of W = Σ Cij (Ī1-3)^i (Ī2-3)^j + K/2 (J-1)², complex-safe."""
+    J = lam * mu * mu
+    I1 = lam * lam + 2.0 * mu * mu
+    I2 = 2.0 * lam * lam * mu * mu + mu ** 4  # λ²μ² + λ²μ² + μ⁴
+    a = J ** (-2.0 / 3.0) * I1 - 3.0
+    b = J ** (-4.0 / 3.0) * I2 - 3.0
+    return C10 * a + C01 * b + C20 * a * a + C02 * b * b + C11 * a * b + 0.5 * K * (J - 1) ** 2
+
+
+def _d(f, x, h=1e-30):
+    return float(np.imag(f(x + 1j * h)) / h)
+
+
+def uniaxial(lam: float, law) -> tuple[float, float]:
+    """(P11 in Pa, lateral stretch μ) for uniaxial stretch λ of ``law`` (C10..K in Pa)."""
+    p = (law.C10, law.C01, law.C20, law.C02, law.C11, law.K)
+    mu = brentq(lambda m: _d(lambda mm: energy(lam, mm, *p), m), 0.3, 2.0, xtol=1e-15,
+                rtol=1e-15)
+    return _d(lambda ll: energy(ll, mu, *p), lam), mu

@@ -1,0 +1,47 @@
+"""Shared test helpers, DOLFINx style: reductions through comm.allreduce, a skip_in_parallel
+marker, and the suite also runs under ``mpirun -n 2`` (``make test-mpi``)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+from mpi4py import MPI
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "demos" / "scenes"
+
+
+def pytest_collection_modifyitems(config, items):
+    if MPI.COMM_WORLD.size == 1:
+        return
+    skip = pytest.mark.skip(reason="serial-only test (skip_in_parallel)")
+    for item in items:
+        if "skip_in_parallel" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture
+def comm():
+    return MPI.COMM_WORLD
+
+
+@pytest.fixture
+def tmp_out(tmp_path_factory):
+    """An output folder shared by all ranks (rank 0 names it)."""
+    c = MPI.COMM_WORLD
+    path = str(tmp_path_factory.mktemp("out")) if c.rank == 0 else None
+    return Path(c.bcast(path, root=0))
+
+
+def cli_env() -> dict:
+    """Environment for running the CLI in a subprocess with this interpreter."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def cli_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "muscle_fenics.cli", *args]

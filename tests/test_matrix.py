@@ -1,0 +1,106 @@
+"""Matrix law: the UFL energy against an independent formula, homogeneous uniaxial stretch
+against its closed form, and volumetric locking (reduced vs full integration)."""
+
+from __future__ import annotations
+
+import dolfinx
+import numpy as np
+import pytest
+import ufl
+from analytic import energy as analytic_energy
+from analytic import uniaxial
+
+from muscle_fenics.forms.mooney_rivlin import deviatoric_energy, volumetric_energy
+from muscle_fenics.materials import MUSCLE, TENDON
+from muscle_fenics.scene import scene_from_dict
+from muscle_fenics.simulation import build
+
+LAWS = {"muscle": MUSCLE, "tendon": TENDON}
+
+
+def box_scene(tissue="muscle", stretch=1.2, cells=(3, 1, 1), kind="roller",
+              volumetric="reduced", steps=4):
+    return scene_from_dict({
+        "geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
+        "grid": {"cells": list(cells), "volumetric": volumetric},
+        "materials": {"matrix": tissue},
+        "boundary": {"kind": kind, "stretch": stretch},
+        "solver": {"scheme": "quasistatic", "dt": 1.0 / steps, "t_end": 1.0},
+    })
+
+
+def solve(scene):
+    sim = build(scene)
+    n = round(scene.solver.t_end / scene.solver.dt)
+    for k in range(n):
+        sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt)
+    return sim
+
+
+def test_ufl_energy_matches_an_independent_formula(comm):
+    """Ψ(F) from forms/ at a general (non-diagonal) F against numpy."""
+    mesh = dolfinx.mesh.create_unit_cube(comm, 1, 1, 1, dolfinx.mesh.CellType.hexahedron)
+    rng = np.random.default_rng(3)
+    Fn = np.eye(3) + 0.2 * rng.standard_normal((3, 3))
+    F = ufl.as_matrix(Fn.tolist())
+    law = MUSCLE
+    psi = deviatoric_energy(F, law.C10, law.C01, law.C20, law.C02, law.C11) + \
+        volumetric_energy(F, law.K)
+    got = comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(psi * ufl.dx(mesh))))
+    C = Fn.T @ Fn
+    J = np.linalg.det(Fn)
+    I1, I2 = np.trace(C), 0.5 * (np.trace(C) ** 2 - np.trace(C @ C))
+    a, b = J ** (-2 / 3) * I1 - 3, J ** (-4 / 3) * I2 - 3
+    expected = (law.C10 * a + law.C01 * b + law.C20 * a * a + law.C02 * b * b
+                + law.C11 * a * b + 0.5 * law.K * (J - 1) ** 2)
+    assert got == pytest.approx(expected, rel=1e-12)
+    # and the diagonal case agrees with the analytic module used below
+    assert analytic_energy(1.1, 0.95, law.C10, law.C01, law.C20, law.C02, law.C11, law.K) == \
+        pytest.approx(_numpy_energy(np.diag([1.1, 0.95, 0.95]), law), rel=1e-12)
+
+
+def _numpy_energy(Fn, law):
+    C = Fn.T @ Fn
+    J = np.linalg.det(Fn)
+    I1, I2 = np.trace(C), 0.5 * (np.trace(C) ** 2 - np.trace(C @ C))
+    a, b = J ** (-2 / 3) * I1 - 3, J ** (-4 / 3) * I2 - 3
+    return (law.C10 * a + law.C01 * b + law.C20 * a * a + law.C02 * b * b
+            + law.C11 * a * b + 0.5 * law.K * (J - 1) ** 2)
+
+
+@pytest.mark.parametrize("volumetric", ["reduced", "full"])
+@pytest.mark.parametrize("tissue, stretch", [
+    ("muscle", 1.3), ("muscle", 0.8), ("tendon", 1.1), ("tendon", 0.9),
+])
+def test_uniaxial_stretch_matches_the_closed_form(tissue, stretch, volumetric):
+    scene = box_scene(tissue, stretch, volumetric=volumetric)
+    sim = solve(scene)
+    P11, mu = uniaxial(stretch, LAWS[tissue])
+    area = 0.01 * 0.01
+    force = sim.tendon_forces()
+    assert force["insertion"] == pytest.approx(P11 * area, rel=1e-3)
+    assert force["origin"] == pytest.approx(P11 * area, rel=1e-3)
+    # lateral contraction: u_y = (μ - 1) y everywhere (homogeneous deformation)
+    x = sim.u.function_space.tabulate_dof_coordinates()
+    uy = sim.u.x.array.reshape(-1, 3)[:, 1]
+    assert np.allclose(uy, (mu - 1) * x[:, 1], atol=1e-6 * 0.01)
+
+
+def _clamped_force(cells, volumetric):
+    scene = box_scene("muscle", 1.2, cells=cells, kind="clamped", volumetric=volumetric)
+    return solve(scene).tendon_forces()["insertion"]
+
+
+@pytest.mark.slow
+def test_reduced_integration_does_not_lock():
+    """A nearly incompressible clamped block (K/μ0 ≈ 1e4) stretched by 20 %: with the
+    one-point volumetric integral a 6×2×2 grid gives the 18×6×6 reaction within 5 %; the plain
+    penalty (full integration) is tens of times too stiff on the same grids (locking)."""
+    grids = [(3, 1, 1), (6, 2, 2), (18, 6, 6)]
+    reduced = [_clamped_force(g, "reduced") for g in grids]
+    full = [_clamped_force(g, "full") for g in grids[:2]]
+    fine = reduced[-1]
+    assert abs(reduced[1] - fine) / fine < 0.05
+    assert abs(reduced[0] - fine) / fine < 0.25
+    assert full[0] / fine > 100 and full[1] / fine > 10
+    assert full[1] < full[0]  # the penalty result only creeps down as the grid is refined
