@@ -9,10 +9,11 @@ Loads: a point load is a force at an embedded point (Jᵀ f onto the grid nodes)
 a dead traction t on the grid's boundary faces whose centres lie in a box region, entering the
 potential as −∫ t·u ds.
 
-Tendon force: at each fixed end, the sum over its constrained nodes of the x component of the
-internal force vector f_int(u) = ∂Π/∂u (the force the tissue exerts on its support, positive in
-tension). The insertion end is the x max end; the origin end is x min (reported with the sign
-that makes tension positive too).
+Reactions: at each fixed end, R = Σ f_int(u) over its constrained nodes, f_int = ∂Π_int/∂u:
+the force the support exerts on the tissue (at equilibrium the reactions and the loads sum to
+zero). Tendon force: the x component of the reaction at the insertion end (x max), which is
+positive when the muscle pulls on its insertion (tension); at the origin end (x min) the sign is
+flipped so that tension is positive there too.
 """
 
 from __future__ import annotations
@@ -130,6 +131,7 @@ class Boundary:
         idx = np.concatenate(indices)
         order = np.argsort(idx)
         tags = dolfinx.mesh.meshtags(mesh, 2, idx[order], np.concatenate(values)[order])
+        self._area_tags = tags
         ds = ufl.Measure("ds", domain=mesh, subdomain_data=tags)
         form = 0
         for k, ld in enumerate(loads):
@@ -156,10 +158,17 @@ class Boundary:
         self.load_scale.value = s
         self.ux_end.value = (self.scene.boundary.stretch - 1.0) * self.length * s
 
-    def end_forces(self, f_int_local: np.ndarray) -> dict[str, float]:
-        """Tendon forces (N, positive in tension) at each end from the internal force array."""
+    def end_force_vectors(self, f_int_local: np.ndarray) -> dict[str, np.ndarray]:
+        """Σ f_int over each end's constrained nodes (N): the reaction, i.e. the force the
+        support exerts on the tissue, as a 3-vector reduced over ranks."""
         f = f_int_local.reshape(-1, 3)
-        out = {}
-        for end in self.ends:
-            out[end.name] = self.mesh.comm.allreduce(end.sign * f[end.owned_blocks, 0].sum())
-        return out
+        return {
+            end.name: self.mesh.comm.allreduce(f[end.owned_blocks].sum(axis=0))
+            for end in self.ends
+        }
+
+    def end_forces(self, f_int_local: np.ndarray) -> dict[str, float]:
+        """Tendon forces (N, positive in tension): the x components of the end force vectors,
+        signed so that a stretched muscle pulls with a positive force at both ends."""
+        vectors = self.end_force_vectors(f_int_local)
+        return {end.name: float(end.sign * vectors[end.name][0]) for end in self.ends}

@@ -33,8 +33,18 @@ def _fail(message: str) -> int:
     return 2
 
 
+def _quiet_compilers() -> None:
+    """Form compilation (FFCx → cffi → setuptools) logs every build step at INFO on the root
+    logger, and setuptools resets the root level on every build; a filter on the root logger
+    (which setuptools leaves alone) keeps only warnings and errors."""
+    import logging
+
+    logging.getLogger().addFilter(lambda record: record.levelno >= logging.WARNING)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    _quiet_compilers()
     from muscle_fenics.embedding import EmbeddingError
     from muscle_fenics.scene import SceneError, load_scene
     from muscle_fenics.surface import SurfaceError

@@ -23,6 +23,9 @@ from petsc4py import PETSc
 
 _prefix_counter = itertools.count()
 
+JIT_PARAMS = {"cffi_extra_compile_args": ["-O2", "-w"]}
+"""Form compilation flags: the generated kernels' unused-variable warnings are silenced."""
+
 SNES_REASONS = {
     getattr(PETSc.SNES.ConvergedReason, k): k
     for k in dir(PETSc.SNES.ConvergedReason)
@@ -112,7 +115,7 @@ class SplitForm:
 
     def __init__(self, form: ufl.Form, jit_params=None):
         self.parts = [
-            dolfinx.fem.form(part, jit_params=jit_params or {})
+            dolfinx.fem.form(part, jit_params=jit_params or JIT_PARAMS)
             for part in split_by_quadrature_degree(form)
         ]
 

@@ -187,27 +187,26 @@ def build(scene: Scene, comm=None) -> Simulation:
     boundary = Boundary(scene, V, u)
     energy = matrix.energy(u)
     models = ["matrix"]
-    external = boundary.external_energy()
-    if external is not None:
-        energy = energy - external
-        models.append("area_loads")
-    vector_terms = []
+    loads = []
     if boundary.has_point_loads:
-        vector_terms.append(_PointLoads(boundary))
+        loads.append(_PointLoads(boundary))
         models.append("point_loads")
     solver = scene.solver
     dynamic = solver.scheme != Scheme.QUASISTATIC
     physics = Physics(
         u=u, energy=energy, bcs=boundary.bcs, update=boundary.update,
         mass_density=matrix.mass_density(scene.materials.density) if dynamic else None,
-        vector_terms=vector_terms,
+        loads=loads, external_energy=boundary.external_energy(),
     )
+    if physics.external_energy is not None:
+        models.append("area_loads")
     options = SolverOptions(
         scheme=solver.scheme, pc=solver.pc, ksp_max_it=solver.ksp_max_it,
         ksp_rtol=solver.ksp_rtol, newton_max_it=solver.newton_max_it,
         newton_rtol=solver.newton_rtol, newton_atol=solver.newton_atol,
         max_cutbacks=solver.max_cutbacks, rayleigh_mass=solver.rayleigh_mass,
         rayleigh_stiffness=solver.rayleigh_stiffness,
+        max_residual_growth=solver.max_residual_growth,
     )
     if dynamic:
         models.append("inertia")

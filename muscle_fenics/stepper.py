@@ -2,23 +2,34 @@
 
 The physics provides, in terms of the displacement u (a dolfinx Function):
 
-- Π(u): the potential energy (internal minus the potential of UFL loads), as a UFL form;
+- Π_int(u): the internal (stored) energy and Π_ext(u) the potential of UFL loads (dead
+  tractions), as UFL forms;
 - ρ(X): the mass density of the grid (None: no inertia is possible);
-- vector terms: callables that add further residual contributions r(u) (point loads; later
-  embedded fibers) into the local residual array, with optional Jacobian contributions;
+- vector terms: objects that add further internal-force contributions r(u) (later: embedded
+  fibers, springs, membranes) into the local residual array;
+- loads: objects that add external point loads (as −Jᵀf) into the local residual array;
 - Dirichlet conditions and an ``update(t)`` that sets time-dependent data.
 
 The semi-discrete residual is  M ü + C u̇ + f(u) = 0,  f = ∂Π/∂u + vector terms, with Rayleigh
-damping C = α M + β K(u). The stepper discretises it:
+damping C = α M + β K(u). M is the row-sum lumped mass, m_i = ∫ ρ N_i dx per node and
+component: the consistent mass ∫ ρ N_i N_j with ρ ∝ the Gauss-point volume fractions is
+singular when a hex has few occupied Gauss points (measured: zero eigenvalues on the 20-hex
+muscle grid), the lumped one never is (every kept hex has material, and N_i > 0 at its Gauss
+points). The stepper discretises the residual:
 
-- ``quasistatic``: f(u_{n+1}) = 0 (no mass matrix is built);
+- ``quasistatic``: f(u_{n+1}) = 0 (no mass is assembled);
 - backward Euler (``linearized``, ``newton``): u̇ = (u_{n+1} − u_n)/Δt,
   ü = (u̇ − v_n)/Δt, i.e.
       M (u_{n+1} − u_n − Δt v_n)/Δt² + α M u̇ + β K(u_{n+1}) u̇ + f(u_{n+1}) = 0,
   solved with one Newton iteration (``linearized``, SOFA's implicit Euler) or to convergence
-  (``newton``). v_{n+1} = u̇.
+  (``newton``). v_{n+1} = u̇. The lumped terms enter the residual and the Jacobian's diagonal
+  directly; the rest comes from ``ufl.derivative``.
 
-Every step's SNES and KSP reasons are checked; a failed step is retried with Δt halved, up to
+Every step's SNES and KSP reasons are checked. A ``linearized`` step is also rejected when it
+leaves a residual more than ``max_residual_growth`` (3) times the one it started from: the one
+Newton step has then left the region where the linearisation holds (with K/μ ≈ 1e4 a sound
+step may still raise the residual norm by up to ≈2×, measured on the demo). A failed step is
+retried with Δt halved, up to
 ``max_cutbacks`` times, after which :class:`StepFailure` is raised and the state is that of the
 last accepted step.
 """
@@ -55,6 +66,8 @@ class Physics:
     update: typing.Callable[[float], None]
     mass_density: typing.Any = None
     vector_terms: list = field(default_factory=list)
+    loads: list = field(default_factory=list)
+    external_energy: typing.Any = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +82,7 @@ class SolverOptions:
     max_cutbacks: int = 6
     rayleigh_mass: float = 0.0
     rayleigh_stiffness: float = 0.0
+    max_residual_growth: float = 3.0
 
     @property
     def pc_type(self) -> str:
@@ -104,19 +118,24 @@ class Stepper:
         self.dt = dolfinx.fem.Constant(mesh, float(dt))
         f_int = ufl.derivative(physics.energy, u, v)
         residual = f_int
+        if physics.external_energy is not None:
+            residual = residual - ufl.derivative(physics.external_energy, u, v)
         dynamic = options.scheme != Scheme.QUASISTATIC
         if dynamic:
             if physics.mass_density is None:
                 raise ValueError("a dynamic scheme needs a mass density")
             dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 2})
+            mass = mp.SplitForm(physics.mass_density * ufl.dot(ufl.as_vector((1, 1, 1)), v) * dx)
+            self.mass = mass.create_vector()
+            mass.assemble_vector(self.mass)
+            self.mass.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
+            self.mass.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
+            self._bc_mask = self._bc_owned_mask(V, physics.bcs)
             rate = (u - self.u_n) / self.dt
-            accel = (rate - self.v_n) / self.dt
-            rho = physics.mass_density
-            residual += rho * ufl.dot(accel, v) * dx
-            if options.rayleigh_mass > 0:
-                residual += options.rayleigh_mass * rho * ufl.dot(rate, v) * dx
             if options.rayleigh_stiffness > 0:
                 residual += options.rayleigh_stiffness * ufl.derivative(f_int, u, rate)
+        else:
+            self.mass = None
         jacobian = ufl.derivative(residual, u, du)
         self.R = mp.SplitForm(residual, jit_params)
         self.Jf = mp.SplitForm(jacobian, jit_params)
@@ -134,6 +153,7 @@ class Stepper:
         self.snes.setJacobian(self._J, self.A, self.A)
         self.total_newton = 0
         self.total_ksp = 0
+        self._residual_norms: list[float] = []
 
     # -------------------------------------------------------------- PETSc callbacks
     def _set_state(self, x) -> None:
@@ -147,23 +167,55 @@ class Stepper:
         with b.localForm() as bl:
             bl.set(0.0)
         self.R.assemble_vector(b)
-        if self.physics.vector_terms:
+        terms = self.physics.vector_terms + self.physics.loads
+        if terms:
             with b.localForm() as bl:
-                for term in self.physics.vector_terms:
+                for term in terms:
                     term.add_residual(bl.array)
         self.Jf.apply_lifting(b, self.physics.bcs, x, -1.0)
         b.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
+        if self.mass is not None:
+            self._add_lumped_inertia(b)
         dolfinx.fem.petsc.set_bc(b, self.physics.bcs, x, -1.0)
+        self._residual_norms.append(b.norm())
+
+    def _add_lumped_inertia(self, b) -> None:
+        """b += M (u − u_n − h v_n)/h² + α M (u − u_n)/h on the owned entries."""
+        h, alpha = float(self.dt.value), self.options.rayleigh_mass
+        n = len(self.mass.array)
+        du = self.physics.u.x.array[:n] - self.u_n.x.array[:n]
+        accel = (du - h * self.v_n.x.array[:n]) / h**2
+        b.array[:] += self.mass.array * (accel + alpha * du / h)
+
+    def _lumped_diagonal(self):
+        """M (1/h² + α/h), zero on constrained rows (they keep the identity)."""
+        h = float(self.dt.value)
+        d = self.mass.copy()
+        d.array[:] *= (1.0 / h**2 + self.options.rayleigh_mass / h) * self._bc_mask
+        return d
+
+    @staticmethod
+    def _bc_owned_mask(V, bcs) -> np.ndarray:
+        n = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
+        mask = np.ones(n)
+        for bc in bcs:
+            dofs, first_ghost = bc.dof_indices()
+            mask[dofs[:first_ghost]] = 0.0
+        return mask
 
     def _J(self, snes, x, A, P) -> None:
         self._set_state(x)
         A.zeroEntries()
         self.Jf.assemble_matrix(A, self.physics.bcs)
         A.assemble()
+        if self.mass is not None:
+            A.setDiagonal(self._lumped_diagonal(), addv=mp.ADD)
+            A.assemble()
 
     # -------------------------------------------------------------- stepping
     def internal_force(self) -> np.ndarray:
-        """f_int(u) = ∂Π/∂u + vector terms at the current state, local array (no BCs)."""
+        """f_int(u) = ∂Π_int/∂u + internal vector terms at the current state (no loads, no
+        inertia, no BCs), as the local array (owned + ghosts, ghosts current)."""
         f = self.f_int
         with f.localForm() as fl:
             fl.set(0.0)
@@ -181,6 +233,7 @@ class Stepper:
         self.dt.value = h
         self.physics.update(t)
         # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
+        self._residual_norms.clear()
         self.u_n.vector.copy(self.x)
         if self.options.scheme != Scheme.LINEARIZED:
             self.x.axpy(h, self.v_n.vector)
@@ -196,6 +249,16 @@ class Stepper:
             kr = ksp.getConvergedReason()
             if mp.ksp_failed_hard(kr):
                 return False, f"MINRES failed ({mp.ksp_reason_name(kr)})", its, lin_its
+            # safeguard: the one Newton step must not increase the residual
+            before = self._residual_norms[0]
+            self._F(self.snes, self.x, self.b)
+            after = self._residual_norms[-1]
+            if not np.isfinite(after):
+                return False, "the residual became NaN/inf", its, lin_its
+            if after > self.options.max_residual_growth * before and \
+                    after > self.options.newton_atol:
+                return False, (f"the linearized step increased the residual "
+                               f"({before:.3g} -> {after:.3g} N)"), its, lin_its
             return True, "", max(its, 1), lin_its
         if reason <= 0:
             return False, f"Newton did not converge ({mp.snes_reason_name(reason)})", its, lin_its

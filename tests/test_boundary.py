@@ -1,0 +1,70 @@
+"""Loads and reactions: global equilibrium of point and area loads with the end reactions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from muscle_fenics.boundary import ramp
+from muscle_fenics.scene import SceneError, scene_from_dict
+from muscle_fenics.simulation import build
+
+
+def _muscle(loads, scheme="quasistatic"):
+    return scene_from_dict({
+        "grid": {"cells": 18, "samples": 4},
+        "boundary": {"kind": "fixed_ends", "loads": loads},
+        "solver": {"scheme": scheme, "dt": 0.25, "t_end": 1.0},
+    })
+
+
+def _solve(scene):
+    sim = build(scene)
+    dt = scene.solver.dt
+    for k in range(round(scene.solver.t_end / dt)):
+        sim.stepper.advance(k * dt, (k + 1) * dt)
+    return sim
+
+
+def test_ramp():
+    assert ramp(0.5, 2.0) == 0.25
+    assert ramp(3.0, 2.0) == 1.0
+    assert ramp(0.1, 0.0) == 1.0
+
+
+def test_point_load_is_balanced_by_the_end_reactions():
+    """At equilibrium the two end reactions balance the applied load."""
+    force = np.array([0.0, 3.0, -20.0])
+    sim = _solve(_muscle([{"kind": "point", "position": [0.05, 0.003, -0.002],
+                           "force": force.tolist()}]))
+    f = sim.boundary.end_force_vectors(sim.stepper.internal_force())
+    total = f["origin"] + f["insertion"]
+    assert np.allclose(total, -force, rtol=1e-7, atol=1e-7 * 20)
+    # symmetric set-up: the two ends share the transverse load about equally
+    assert f["origin"][2] == pytest.approx(f["insertion"][2], rel=0.05)
+    t = sim.tendon_forces()
+    assert t["insertion"] > 0 and t["origin"] > 0  # both tendons in tension
+
+
+def test_area_load_is_balanced_by_the_end_reactions():
+    """A dead traction t on faces of reference area A: the reactions sum to −t·A."""
+    traction = np.array([0.0, 0.0, -2000.0])
+    scene = _muscle([{"kind": "area", "region_min": [0.035, -1.0, -1.0],
+                      "region_max": [0.065, 1.0, 1.0], "traction": traction.tolist()}])
+    sim = _solve(scene)
+    import dolfinx
+    import ufl
+
+    ds = ufl.Measure("ds", domain=sim.grid.mesh,
+                     subdomain_data=sim.boundary._area_tags)
+    area = sim.grid.comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(1.0 * ds(1))))
+    f = sim.boundary.end_force_vectors(sim.stepper.internal_force())
+    assert np.allclose(f["origin"] + f["insertion"], -traction * area, rtol=1e-7,
+                       atol=1e-9 * np.abs(traction * area).max())
+
+
+def test_empty_load_region_is_a_scene_error():
+    scene = _muscle([{"kind": "area", "region_min": [0.5, 0.5, 0.5],
+                      "region_max": [0.6, 0.6, 0.6], "traction": [0.0, 0.0, 1.0]}])
+    with pytest.raises(SceneError, match=r"boundary\.loads\[0\]"):
+        build(scene)

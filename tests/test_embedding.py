@@ -1,0 +1,84 @@
+"""Embedding operator J: exact for affine fields, virtual work, ownership, bad points."""
+
+from __future__ import annotations
+
+import dolfinx
+import numpy as np
+import pytest
+
+from muscle_fenics.embedding import Embedding, EmbeddingError, q1_shape
+from muscle_fenics.petsc import ADD, REVERSE
+from muscle_fenics.grid import Grid
+from muscle_fenics.scene import scene_from_dict
+from muscle_fenics.simulation import make_raster, make_surface
+
+
+@pytest.fixture(scope="module")
+def space():
+    from mpi4py import MPI
+
+    scene = scene_from_dict({"grid": {"cells": 18, "samples": 2}})
+    surface = make_surface(scene)
+    grid = Grid(MPI.COMM_WORLD, make_raster(scene, surface))
+    return dolfinx.fem.VectorFunctionSpace(grid.mesh, ("Lagrange", 1)), surface
+
+
+def _points(surface, n, seed=0):
+    rng = np.random.default_rng(seed)
+    lo, hi = surface.bounds
+    p = rng.uniform(lo, hi, (4 * n, 3))
+    return p[surface.inside(p)][:n]
+
+
+def test_shape_functions_partition_unity_and_derivatives():
+    xi = np.random.default_rng(0).uniform(0, 1, (50, 3))
+    N, dN = q1_shape(xi)
+    assert np.allclose(N.sum(axis=1), 1.0)
+    eps = 1e-6
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = eps
+        fd = (q1_shape(xi + e)[0] - q1_shape(xi - e)[0]) / (2 * eps)
+        assert np.allclose(fd, dN[:, :, k], atol=1e-9)
+
+
+def test_J_reproduces_affine_fields_at_embedded_points(space):
+    V, surface = space
+    p = _points(surface, 500)
+    emb = Embedding(V, p)
+    A = np.array([[0.1, -0.2, 0.05], [0.3, 0.0, -0.1], [0.02, 0.4, 0.2]])
+    c = np.array([1e-3, -2e-3, 5e-4])
+    u = dolfinx.fem.Function(V)
+    u.interpolate(lambda x: (A @ x) + c[:, None])
+    got = emb.positions(u.x.array)
+    expected = p[emb.owned] @ A.T + c
+    assert np.max(np.abs(got - expected)) < 1e-12
+    # every point is owned by exactly one rank
+    assert V.mesh.comm.allreduce(len(emb.owned)) == len(p)
+
+
+def test_virtual_work(space):
+    """(Jᵀ f) · u = f · (J u) for random f and u (summed over ranks)."""
+    V, surface = space
+    comm = V.mesh.comm
+    p = _points(surface, 300, seed=1)
+    emb = Embedding(V, p)
+    rng = np.random.default_rng(2)
+    f_all = rng.standard_normal((len(p), 3))
+    u = dolfinx.fem.Function(V)
+    u.x.array[:] = rng.standard_normal(u.x.array.shape)
+    u.x.scatter_forward()
+    b = dolfinx.fem.Function(V)
+    emb.add_forces(b.x.array, f_all[emb.owned])
+    b.vector.ghostUpdate(addv=ADD, mode=REVERSE)  # ghost contributions onto their owners
+    n_owned = V.dofmap.index_map.size_local * 3
+    lhs = comm.allreduce(float(b.x.array[:n_owned] @ u.x.array[:n_owned]))
+    rhs = comm.allreduce(float(np.sum(f_all[emb.owned] * emb.positions(u.x.array))))
+    assert lhs == pytest.approx(rhs, rel=1e-12)
+
+
+def test_points_outside_the_grid_are_reported(space):
+    V, surface = space
+    p = np.array([[0.05, 0.0, 0.0], [1.0, 2.0, 3.0], [-1.0, 0.0, 0.0]])
+    with pytest.raises(EmbeddingError, match=r"2 of 3 fiber points lie outside the grid"):
+        Embedding(V, p, what="fiber points")
