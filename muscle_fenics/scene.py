@@ -126,8 +126,8 @@ class LoadKind(str, enum.Enum):
 def _key(default, doc: str, check=None, length: int | None = None):
     """A schema field: default, documentation, optional check (value -> reason or None)."""
     meta = {"doc": doc, "check": check, "length": length}
-    if isinstance(default, (list, dict)):  # pragma: no cover - guarded by review
-        raise TypeError("mutable default")
+    if isinstance(default, (list, dict)):
+        raise TypeError("schema defaults must be immutable")
     if dataclasses.is_dataclass(default):
         return field(default_factory=lambda: default, metadata=meta)
     return field(default=default, metadata=meta)
@@ -352,7 +352,10 @@ def _convert(value, tp, path: str, length: int | None):
             return tuple(_convert(v, args[0], f"{path}[{i}]", None) for i, v in enumerate(value))
         if len(value) != len(args):
             raise SceneError(path, value, f"must be an array of {len(args)} numbers")
-        return tuple(_convert(v, a, f"{path}[{i}]", None) for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(
+            _convert(v, a, f"{path}[{i}]", None)
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise SceneError(path, value, "must be a table")
@@ -447,7 +450,7 @@ def _cross_checks(scene: Scene) -> None:
                          f"must be <= solver.t_end = {scene.solver.t_end}")
     for i, load in enumerate(b.loads):
         if load.kind == LoadKind.AREA and any(
-            lo >= hi for lo, hi in zip(load.region_min, load.region_max)
+            lo >= hi for lo, hi in zip(load.region_min, load.region_max, strict=False)
         ):
             raise SceneError(f"boundary.loads[{i}].region_max", list(load.region_max),
                              "must exceed region_min in every direction")

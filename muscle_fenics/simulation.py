@@ -21,7 +21,7 @@ from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.matrix import Matrix
 from muscle_fenics.output import FieldsWriter, ForcesWriter, write_summary
 from muscle_fenics.scene import GeometryKind, Scene, Scheme, Tissue
-from muscle_fenics.stepper import Physics, SolverOptions, Stepper, StepFailure
+from muscle_fenics.stepper import Physics, SolverOptions, StepFailure, Stepper
 from muscle_fenics.surface import Surface, load_surface
 
 

@@ -98,7 +98,8 @@ class _BucketIndex:
         size = float(np.max(hi - lo))
         self.offset = size * 1e-9 * np.array([np.sqrt(2.0) - 1.0, np.sqrt(3.0) - 1.0])
         a, b, c = (v[t[:, k]] for k in range(3))
-        area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+        area2 = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                 - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
         keep = np.abs(area2) > 1e-300
         self.a, self.b, self.c, self.area2 = a[keep], b[keep], c[keep], area2[keep]
         n_tri = len(self.a)

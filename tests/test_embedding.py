@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from muscle_fenics.embedding import Embedding, EmbeddingError, q1_shape
-from muscle_fenics.petsc import ADD, REVERSE
 from muscle_fenics.grid import Grid
+from muscle_fenics.petsc import ADD, REVERSE
 from muscle_fenics.scene import scene_from_dict
 from muscle_fenics.simulation import make_raster, make_surface
 

@@ -1,0 +1,60 @@
+# muscle_fenics — two commands do everything on a fresh Debian bookworm machine:
+#   make demo   run the shipped muscle scene (results/demo/)
+#   make test   install what is missing, lint, run the tests serially and on 2 MPI ranks
+#
+# The FEniCSx stack comes from Debian (DOLFINx 0.5.2, PETSc 3.18, numpy 1.24) and lives in the
+# system interpreter; .venv sees it through --system-site-packages. pip installs only this
+# project (editable, no dependencies) and ruff: it never touches Debian's numpy.
+
+SHELL := /bin/bash
+SYSPY := /usr/bin/python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.setup-done
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+APT_PACKAGES := python3-dolfinx-real python3-petsc4py python3-ufl python3-gmsh python3-meshio \
+	python3-mpi4py python3-scipy python3-matplotlib python3-tqdm python3-pytest python3-venv \
+	python3-setuptools python3-wheel openmpi-bin
+STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, mpi4py, scipy, matplotlib, tqdm, pytest, setuptools
+RUFF := ruff==0.8.4
+MPIRUN := mpirun --allow-run-as-root --oversubscribe -n 2
+DEMO_OUT := results/demo
+
+.PHONY: setup demo test lint test-serial test-mpi bench clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml Makefile
+	@if ! $(SYSPY) -c "$(STACK_CHECK)" 2>/dev/null || ! command -v mpirun >/dev/null; then \
+		echo "== installing the Debian FEniCSx stack (apt-get)"; \
+		$(SUDO) apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $(APT_PACKAGES); \
+	fi
+	@[ -x $(PY) ] || $(SYSPY) -m venv --system-site-packages $(VENV)
+	@$(PY) -m pip install -q --no-deps --no-build-isolation -e .
+	@$(PY) -m pip install -q --no-deps $(RUFF)
+	@$(PY) -c "import numpy, dolfinx; assert numpy.__file__.startswith('/usr/lib/python3/'), \
+		'numpy does not come from Debian: ' + numpy.__file__; \
+		print('== stack: dolfinx', dolfinx.__version__, 'numpy', numpy.__version__)"
+	@touch $(STAMP)
+
+demo: setup
+	@$(VENV)/bin/muscle-fenics run demos/scenes/muscle.toml --out $(DEMO_OUT)
+	@echo "== demo results: $(DEMO_OUT)/forces.csv, $(DEMO_OUT)/summary.json, $(DEMO_OUT)/fields.xdmf"
+
+lint: setup
+	@$(VENV)/bin/ruff check .
+
+test-serial: setup
+	@$(PY) -m pytest -q -p no:cacheprovider tests
+
+test-mpi: setup
+	@$(MPIRUN) $(PY) -m pytest -q -p no:cacheprovider tests
+
+test: lint test-serial test-mpi
+
+bench: setup
+	@$(PY) benchmarks/run.py --out benchmarks/results
+
+clean:
+	rm -rf $(VENV) results .pytest_cache .ruff_cache *.egg-info

@@ -1,0 +1,109 @@
+"""The CLI contract: outputs of a run, overrides, and MPI runs equal to serial ones."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from analytic import uniaxial
+from conftest import SCENES, cli_command, cli_env
+
+from muscle_fenics.cli import main
+from muscle_fenics.materials import MUSCLE
+
+SUMMARY_KEYS = {
+    "n_cells", "n_dofs", "n_steps", "wall_s", "steps_per_s", "newton_iterations",
+    "final_tendon_force_N", "peak_tendon_force_N", "status", "message", "models",
+}
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.skip_in_parallel
+def test_uniaxial_scene_end_to_end(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(SCENES / "uniaxial.toml"), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert str(out) in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["status"] == "ok" and summary["models"] == ["matrix"]
+    assert summary["n_cells"] == 3 and summary["n_dofs"] == 48
+    rows = _rows(out / "forces.csv")
+    assert list(rows[0])[:3] == ["time_s", "activation", "tendon_force_N"]
+    assert len(rows) == summary["n_steps"] == 10
+    P11, _ = uniaxial(1.2, MUSCLE)
+    assert float(rows[-1]["tendon_force_N"]) == pytest.approx(P11 * 1e-4, rel=1e-6)
+    assert summary["final_tendon_force_N"] == pytest.approx(P11 * 1e-4, rel=1e-6)
+    xdmf = (out / "fields.xdmf").read_text()
+    for name in ("displacement", "max_principal_green_lagrange_strain", "volume_fraction"):
+        assert f'Name="{name}"' in xdmf
+    assert (out / "fields.h5").stat().st_size > 0
+
+
+def test_max_principal_strain_of_uniaxial_stretch(comm, tmp_out):
+    """For F = diag(λ, μ, μ), λ > 1, the largest Green–Lagrange strain is (λ² − 1)/2."""
+    from muscle_fenics.output import FieldsWriter
+    from muscle_fenics.scene import load_scene
+    from muscle_fenics.simulation import build
+
+    scene = load_scene(SCENES / "uniaxial.toml", ["solver.dt=0.5"])
+    sim = build(scene)
+    sim.stepper.advance(0.0, 0.5)
+    sim.stepper.advance(0.5, 1.0)
+    writer = FieldsWriter(tmp_out / "fields.xdmf", sim.grid, sim.u)
+    strain = writer.max_principal_strain()
+    writer.close()
+    assert np.allclose(strain, (1.2 ** 2 - 1) / 2, rtol=1e-9)
+
+
+@pytest.mark.skip_in_parallel
+def test_set_overrides_reach_the_run(tmp_path):
+    out = tmp_path / "o"
+    assert main(["run", str(SCENES / "uniaxial.toml"), "--out", str(out), "--quiet",
+                 "--set", "boundary.stretch=1.1", "--set", "solver.dt=0.5"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_steps"] == 2
+    P11, _ = uniaxial(1.1, MUSCLE)
+    assert summary["final_tendon_force_N"] == pytest.approx(P11 * 1e-4, rel=1e-6)
+
+
+@pytest.mark.skip_in_parallel
+def test_demo_scene_runs(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["run", str(SCENES / "muscle.toml"), "--out", str(out), "--quiet",
+                 "--set", "solver.t_end=0.05"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok"
+    assert 10 <= summary["n_cells"] <= 30
+    assert "point_loads" in summary["models"] and "inertia" in summary["models"]
+
+
+@pytest.mark.skip_in_parallel
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+def test_two_ranks_give_the_serial_forces(tmp_path):
+    """The demo scene (point load, tendons, fractions, inertia) on 1 and 2 MPI ranks."""
+    args = ["run", str(SCENES / "muscle.toml"), "--quiet", "--set", "solver.t_end=0.1"]
+    serial = subprocess.run(cli_command(*args, "--out", str(tmp_path / "s")),
+                            env=cli_env(), capture_output=True, text=True)
+    assert serial.returncode == 0, serial.stderr
+    parallel = subprocess.run(
+        ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2",
+         *cli_command(*args, "--out", str(tmp_path / "p"))],
+        env=cli_env(), capture_output=True, text=True)
+    assert parallel.returncode == 0, parallel.stderr
+    assert json.loads((tmp_path / "p" / "summary.json").read_text())["n_ranks"] == 2
+    s = _rows(tmp_path / "s" / "forces.csv")
+    p = _rows(tmp_path / "p" / "forces.csv")
+    assert len(s) == len(p) == 50
+    for key in ("tendon_force_N", "origin_force_N"):
+        a = np.array([float(r[key]) for r in s])
+        b = np.array([float(r[key]) for r in p])
+        assert np.allclose(a, b, rtol=1e-8, atol=1e-10 * np.abs(a).max())
