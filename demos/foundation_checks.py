@@ -21,11 +21,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from analytic import uniaxial  # noqa: E402
+from analytic import uniaxial
 
-from muscle_fenics.materials import MUSCLE, TENDON  # noqa: E402
-from muscle_fenics.scene import scene_from_dict  # noqa: E402
-from muscle_fenics.simulation import build  # noqa: E402
+from muscle_fenics.materials import MUSCLE, TENDON
+from muscle_fenics.scene import scene_from_dict
+from muscle_fenics.simulation import build
 
 
 def box(tissue, stretch, cells, kind, volumetric, steps=4):

@@ -43,6 +43,7 @@ import dolfinx
 import dolfinx.fem.petsc
 import numpy as np
 import ufl
+import ufl.algorithms
 
 from muscle_fenics import petsc as mp
 from muscle_fenics.scene import Preconditioner, Scheme
@@ -133,7 +134,11 @@ class Stepper:
             self._bc_mask = self._bc_owned_mask(V, physics.bcs)
             rate = (u - self.u_n) / self.dt
             if options.rayleigh_stiffness > 0:
-                residual += options.rayleigh_stiffness * ufl.derivative(f_int, u, rate)
+                # β K(u) u̇: the directional derivative of f_int along a placeholder, then the
+                # placeholder replaced by the rate (UFL differentiates only along coefficients)
+                w = dolfinx.fem.Function(V)
+                damping = ufl.algorithms.expand_derivatives(ufl.derivative(f_int, u, w))
+                residual += options.rayleigh_stiffness * ufl.replace(damping, {w: rate})
         else:
             self.mass = None
         jacobian = ufl.derivative(residual, u, du)

@@ -1,0 +1,52 @@
+"""The assembled SNES Jacobian against central finite differences of the SNES residual, for
+every scheme (matrix, lumped inertia, Rayleigh damping, loads, Dirichlet rows)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import SCENES
+
+from muscle_fenics.scene import load_scene
+from muscle_fenics.simulation import build
+
+
+@pytest.mark.parametrize("overrides", [
+    ["solver.scheme=quasistatic"],
+    ["solver.scheme=newton", "solver.rayleigh_mass=20.0", "solver.rayleigh_stiffness=0.01"],
+    ["solver.scheme=linearized", "grid.volumetric=full"],
+], ids=["quasistatic", "newton-rayleigh", "linearized-full"])
+def test_jacobian_matches_central_differences(overrides):
+    sim = build(load_scene(SCENES / "muscle.toml", overrides))
+    st = sim.stepper
+    sim.boundary.update(0.05)
+    rng = np.random.default_rng(0)
+    free = np.ones(st.x.array.shape, dtype=bool)
+    for bc in sim.boundary.bcs:
+        dofs, first_ghost = bc.dof_indices()
+        free[dofs[:first_ghost]] = False
+    x0 = st.x.copy()
+    x0.array[:] = 1e-4 * rng.standard_normal(x0.array.shape) * free
+    st.v_n.x.array[:] = 1e-3 * rng.standard_normal(st.v_n.x.array.shape)
+    w = x0.copy()
+    w.array[:] = rng.standard_normal(w.array.shape) * free
+
+    def residual(x):
+        b = st.b.duplicate()
+        st._F(None, x, b)
+        return b.array.copy()
+
+    st._J(None, x0, st.A, st.A)
+    jw = st.A.createVecLeft()
+    st.A.mult(w, jw)
+    errors = []
+    for eps in (1e-6, 1e-7):
+        xp, xm = x0.copy(), x0.copy()
+        xp.axpy(eps, w)
+        xm.axpy(-eps, w)
+        fd = (residual(xp) - residual(xm)) / (2 * eps)
+        comm = sim.grid.comm
+        num = comm.allreduce(float(np.sum((fd - jw.array) ** 2)))
+        den = comm.allreduce(float(np.sum(jw.array ** 2)))
+        errors.append(np.sqrt(num / den))
+    assert min(errors) < 1e-6, errors
