@@ -49,7 +49,7 @@ test-serial: setup
 	@$(PY) -m pytest -q -p no:cacheprovider tests
 
 test-mpi: setup
-	@$(MPIRUN) $(PY) -m pytest -q -p no:cacheprovider tests
+	@$(MPIRUN) $(PY) -m pytest -q --color=no -p no:cacheprovider tests
 
 test: lint test-serial test-mpi
 

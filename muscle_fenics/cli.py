@@ -1,4 +1,6 @@
-"""Command line: ``muscle-fenics run SCENE.toml --out DIR [--set key=value]... [--quiet]``.
+"""Command line: ``muscle-fenics run SCENE.toml --out DIR [--set key=value]... [--quiet]``,
+``muscle-fenics check SCENE.toml`` (validate, rasterise, report) and ``muscle-fenics schema``
+(every scene key with its default).
 
 Bad input (scene keys, surface files, points outside the grid) is reported as one line on
 stderr naming the key and value, with exit status 2; a run that fails numerically writes its
@@ -25,6 +27,7 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("scene", type=Path)
     check.add_argument("--set", dest="overrides", action="append", default=[],
                        metavar="KEY=VALUE")
+    sub.add_parser("schema", help="print every scene key with its default (markdown)")
     return p
 
 
@@ -45,6 +48,11 @@ def _quiet_compilers() -> None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _quiet_compilers()
+    if args.command == "schema":
+        from muscle_fenics.scene import schema_markdown
+
+        print(schema_markdown())
+        return 0
     from muscle_fenics.embedding import EmbeddingError
     from muscle_fenics.scene import SceneError, load_scene
     from muscle_fenics.surface import SurfaceError

@@ -102,9 +102,11 @@ class Scheme(str, enum.Enum):
 class Preconditioner(str, enum.Enum):
     """Preconditioner of the MINRES solves (symmetric ones only: MINRES needs an SPD one).
 
-    ``auto`` picks by measurement (see README): ``sor`` (symmetric SOR) for the dynamic schemes,
-    ``lu`` (a direct factorisation, making MINRES converge in one iteration) for quasi-static
-    solves, whose stiffness alone is too ill-conditioned for 50 MINRES iterations at K/C10 ≈ 8000.
+    ``auto`` picks ``lu`` (a direct factorisation, so that MINRES converges in one iteration;
+    MUMPS on several ranks), chosen by measurement (README): with K/μ0 ≈ 1e4 the stiffness is
+    too ill-conditioned for 50 SOR/Jacobi/GAMG-preconditioned MINRES iterations, and on the
+    coarse grids that the method is about, LU is also the fastest per step. The iterative ones
+    reproduce the paper's inexact setting (MINRES capped at 50 iterations).
     """
 
     AUTO = "auto"
@@ -202,7 +204,7 @@ class GridSection:
 class LawSection:
     """One matrix law, in Pa (see :class:`muscle_fenics.materials.MatrixLaw`)."""
 
-    C10: float = _key(0.0, "Pa")
+    C10: float = _key(0.0, "Pa (default: the paper's N/cm² value × 1e4)")
     C01: float = _key(0.0, "Pa")
     C20: float = _key(0.0, "Pa")
     C02: float = _key(0.0, "Pa")
@@ -509,3 +511,30 @@ def load_scene(path: str | Path, overrides: typing.Sequence[str] = ()) -> Scene:
     except tomllib.TOMLDecodeError as exc:
         raise SceneError("", str(path), f"{path} is not valid TOML: {exc}") from None
     return scene_from_dict(apply_overrides(data, overrides), path.resolve())
+
+
+def schema_markdown() -> str:
+    """The scene keys as a markdown table (key, default, meaning), from the schema itself."""
+    rows = ["| key | default | meaning |", "|---|---|---|"]
+
+    def walk(cls, prefix, base):
+        for f in dataclasses.fields(cls):
+            if f.name == "path":
+                continue
+            hints = typing.get_type_hints(cls)
+            value = getattr(base, f.name)
+            key = f"{prefix}.{f.name}" if prefix else f.name
+            if dataclasses.is_dataclass(hints[f.name]):
+                walk(hints[f.name], key, value)
+                continue
+            if key == "boundary.loads":
+                walk(LoadSection, "boundary.loads[]", LoadSection())
+                continue
+            shown = value.value if isinstance(value, enum.Enum) else value
+            if isinstance(shown, tuple):
+                shown = list(shown)
+            doc = f.metadata.get("doc", "").replace("|", "\\|")
+            rows.append(f"| `{key}` | `{shown!r}` | {doc} |".replace("`None`", "—"))
+
+    walk(Scene, "", Scene())
+    return "\n".join(rows)
