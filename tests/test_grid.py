@@ -113,3 +113,16 @@ def test_cylinder_sits_inside_its_grid():
     r = rasterise(s, 18, 2, lambda p: np.zeros(len(p), bool))
     lo, hi = s.bounds
     assert np.all(r.origin <= lo) and np.all(r.origin + np.array(r.shape) * r.spacing >= hi)
+
+
+def test_surface_file_scene_rasterises_like_the_generated_muscle():
+    from conftest import SCENES
+
+    from muscle_fenics.scene import load_scene
+
+    from_file = load_scene(SCENES / "surface.toml")
+    generated = load_scene(SCENES / "muscle.toml")
+    a = make_raster(from_file, make_surface(from_file))
+    b = make_raster(generated, make_surface(generated))
+    assert a.n_cells == b.n_cells
+    assert np.allclose(a.fractions, b.fractions, atol=1e-12)
