@@ -143,3 +143,34 @@ class SplitForm:
     def apply_lifting(self, b: PETSc.Vec, bcs, x0: PETSc.Vec, scale: float) -> None:
         for part in self.parts:
             dolfinx.fem.petsc.apply_lifting(b, [part], [bcs], x0=[x0], scale=scale)
+
+
+def create_extended_matrix(form, index_map, rows_global, cols_global) -> PETSc.Mat:
+    """The matrix of ``form`` with the extra node-pair blocks (global node indices) added to
+    its sparsity pattern, so that embedded terms never allocate in the Newton loop.
+
+    Pairs whose row and column are both on this rank (owned or ghost) are inserted into the
+    DOLFINx pattern; under MPI the others are left for PETSc to allocate at the first assembly
+    (``MAT_NEW_NONZERO_ALLOCATION_ERR`` off), which happens once since the pairs never change.
+    """
+    import numpy as np
+
+    pattern = dolfinx.fem.create_sparsity_pattern(form)
+    n_local = index_map.size_local + index_map.num_ghosts
+    global_of_local = index_map.local_to_global(np.arange(n_local, dtype=np.int32))
+    order = np.argsort(global_of_local)
+    pos_r = np.searchsorted(global_of_local[order], rows_global)
+    pos_c = np.searchsorted(global_of_local[order], cols_global)
+    pos_r = np.minimum(pos_r, n_local - 1)
+    pos_c = np.minimum(pos_c, n_local - 1)
+    ok = (global_of_local[order][pos_r] == rows_global) & \
+        (global_of_local[order][pos_c] == cols_global)
+    lr = order[pos_r[ok]].astype(np.int32)
+    lc = order[pos_c[ok]].astype(np.int32)
+    for r in np.unique(lr):
+        pattern.insert(np.array([r], dtype=np.int32), np.unique(lc[lr == r]))
+    pattern.assemble()
+    A = dolfinx.cpp.la.petsc.create_matrix(form.mesh.comm, pattern, "aij")
+    if not np.all(ok) or form.mesh.comm.size > 1:
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+    return A

@@ -24,6 +24,8 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from muscle_fenics.architecture import Architecture
+from muscle_fenics.hill import ForceLength, ForceVelocity
 from muscle_fenics.materials import MUSCLE, TENDON, MatrixLaw
 
 
@@ -260,9 +262,82 @@ class BoundarySection:
     loads: tuple[LoadSection, ...] = _key((), "[[boundary.loads]] tables")
 
 
+class ModelKind(str, enum.Enum):
+    """``embedded``: the volumetric model (grid, matrix, embedded fibers and springs);
+    ``wire``: the classical 1D Hill line of action from origin to insertion (no FEM)."""
+
+    EMBEDDED = "embedded"
+    WIRE = "wire"
+
+
+@dataclass(frozen=True, slots=True)
+class ModelSection:
+    kind: ModelKind = _key(ModelKind.EMBEDDED, "embedded | wire")
+
+
+def _fiber_count(v):
+    return None if v >= 0 else "must be >= 0 (0: from the insertion area and fiber density)"
+
+
+@dataclass(frozen=True, slots=True)
+class FibersSection:
+    architecture: Architecture | None = _key(
+        None, "parallel | pennate | bipennate (absent: no fibers)"
+    )
+    segments_per_fiber: int = _key(20, "equal segments per fiber", _at_least(1))
+    n_fibers: int = _key(
+        0, "number of fibers Nbf (0: insertion area × the reference density)", _fiber_count
+    )
+    max_isometric_force: float = _key(
+        0.0, "F0 of the whole muscle, N (0: the reference force per fiber × Nbf)",
+        _non_negative,
+    )
+    reference_fibers: int = _key(150, "the paper's bipennate fiber count", _at_least(1))
+    reference_force: float = _key(1000.0, "the paper's bipennate F0, N", _positive)
+    margin: float = _key(
+        0.92, "fibers fill this fraction of the muscle's radius", lambda v: None
+        if 0 < v <= 1 else "must be in (0, 1]",
+    )
+    force_length: ForceLength = _key(ForceLength.GAUSSIAN, "gaussian | none")
+    force_velocity: ForceVelocity = _key(ForceVelocity.BOUNDED, "bounded | paper | none")
+    fl_width: float = _key(0.5, "b of the Gaussian force-length curve", _positive)
+    max_contraction_velocity: float = _key(10.0, "Vvm, optimal lengths per s", _positive)
+    fv_shape: float = _key(0.3, "Vsh of the force-velocity hyperbola", _positive)
+    eccentric_max: float = _key(
+        1.3, "fv for fast lengthening (bounded branch)",
+        lambda v: None if v > 1 else "must be > 1",
+    )
+    passive: bool = _key(False, "passive fiber force (off in the paper)")
+
+
+@dataclass(frozen=True, slots=True)
+class TendonSpringsSection:
+    enabled: bool = _key(False, "embed linear springs along the fiber paths in the tendons")
+    youngs_modulus: float = _key(200e3, "Pa (the paper: 200 kPa)", _positive)
+    cross_section: float = _key(
+        0.0, "m² per spring (0: the tendon cross-section shared by the springs)",
+        _non_negative,
+    )
+    n_springs: int = _key(24, "springs per tendon", _at_least(1))
+    segments: int = _key(4, "segments per spring", _at_least(1))
+
+
+@dataclass(frozen=True, slots=True)
+class RampSection:
+    t0: float = _key(0.0, "s", _non_negative)
+    t1: float = _key(0.1, "s", _non_negative)
+    a0: float = _key(0.0, "activation at t <= t0", _unit_interval)
+    a1: float = _key(1.0, "activation at t >= t1", _unit_interval)
+
+
 @dataclass(frozen=True, slots=True)
 class ActivationSection:
-    constant: float = _key(0.0, "activation a(t) = constant, in [0, 1]", _unit_interval)
+    """Exactly one source: ``constant``, ``ramp`` (a table) or ``file`` (CSV time_s,activation,
+    linearly interpolated, held constant outside its range)."""
+
+    constant: float | None = _key(None, "a(t) = constant, in [0, 1] (default 0)", _unit_interval)
+    ramp: RampSection | None = _key(None, "{t0, t1, a0, a1}: linear from a0 to a1")
+    file: str | None = _key(None, "CSV with columns time_s,activation")
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,9 +371,12 @@ class Scene:
     """A validated, frozen scene. ``path`` is the file it came from (None if built in code)."""
 
     geometry: GeometrySection = _key(GeometrySection(), "[geometry]")
+    model: ModelSection = _key(ModelSection(), "[model]")
     grid: GridSection = _key(GridSection(), "[grid]")
     materials: MaterialsSection = _key(MaterialsSection(), "[materials]")
     boundary: BoundarySection = _key(BoundarySection(), "[boundary]")
+    fibers: FibersSection = _key(FibersSection(), "[fibers]")
+    tendon_springs: TendonSpringsSection = _key(TendonSpringsSection(), "[tendon_springs]")
     activation: ActivationSection = _key(ActivationSection(), "[activation]")
     solver: SolverSection = _key(SolverSection(), "[solver]")
     output: OutputSection = _key(OutputSection(), "[output]")
@@ -317,12 +395,16 @@ class Scene:
     def ramp_time(self) -> float:
         return self.solver.t_end if self.boundary.ramp_time is None else self.boundary.ramp_time
 
-    @property
-    def surface_file(self) -> Path:
-        p = Path(self.geometry.file)
+    def resolve(self, name: str) -> Path:
+        """A file named in the scene, relative to the scene file's folder."""
+        p = Path(name)
         if not p.is_absolute() and self.path is not None:
             p = self.path.parent / p
         return p
+
+    @property
+    def surface_file(self) -> Path:
+        return self.resolve(self.geometry.file)
 
 
 # ------------------------------------------------------------------ generic validation
@@ -447,6 +529,22 @@ def _cross_checks(scene: Scene) -> None:
             raise SceneError("geometry.file", g.file, "a surface scene needs a surface file")
         if not scene.surface_file.is_file():
             raise SceneError("geometry.file", g.file, f"no such file ({scene.surface_file})")
+    act = scene.activation
+    given = [k for k in ("constant", "ramp", "file") if getattr(act, k) is not None]
+    if len(given) > 1:
+        raise SceneError(f"activation.{given[1]}", getattr(act, given[1]),
+                         f"give one activation source, not {' and '.join(given)}")
+    if act.ramp is not None and act.ramp.t1 < act.ramp.t0:
+        raise SceneError("activation.ramp.t1", act.ramp.t1,
+                         f"must be >= activation.ramp.t0 = {act.ramp.t0}")
+    if act.file is not None and not scene.resolve(act.file).is_file():
+        raise SceneError("activation.file", act.file, f"no such file ({scene.resolve(act.file)})")
+    if scene.fibers.architecture is not None and g.kind == GeometryKind.BOX:
+        raise SceneError("fibers.architecture", scene.fibers.architecture.value,
+                         "fiber architectures need a muscle or surface geometry")
+    if scene.model.kind == ModelKind.WIRE and scene.fibers.architecture is None:
+        raise SceneError("model.kind", "wire",
+                         "the wire model takes its F0 from [fibers] (set fibers.architecture)")
     if scene.solver.dt > scene.solver.t_end:
         raise SceneError("solver.dt", scene.solver.dt,
                          f"must be <= solver.t_end = {scene.solver.t_end}")
@@ -495,6 +593,10 @@ def apply_overrides(data: dict, overrides: typing.Sequence[str]) -> dict:
             if not isinstance(child, dict):
                 raise SceneError(".".join(parts[: i + 1]), child, "is not a table")
             node = child
+        sources = ("constant", "ramp", "file")
+        if len(parts) == 2 and parts[0] == "activation" and parts[1] in sources:
+            for other in sources:  # an activation given on the command line replaces the scene's
+                node.pop(other, None)
         node[parts[-1]] = value
     return data
 

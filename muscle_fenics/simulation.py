@@ -15,12 +15,16 @@ from pathlib import Path
 import dolfinx
 import numpy as np
 
+from muscle_fenics import architecture as arch
+from muscle_fenics.activation import Activation, make_activation
 from muscle_fenics.boundary import Boundary
+from muscle_fenics.fibers import Fibers, TendonSprings
+from muscle_fenics.hill import HillLaw
 from muscle_fenics.grid import Grid, Raster, rasterise
 from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.matrix import Matrix
 from muscle_fenics.output import FieldsWriter, ForcesWriter, write_summary
-from muscle_fenics.scene import GeometryKind, Scene, Scheme, Tissue
+from muscle_fenics.scene import GeometryKind, ModelKind, Scene, Scheme, Tissue
 from muscle_fenics.stepper import Physics, SolverOptions, StepFailure, Stepper
 from muscle_fenics.surface import Surface, load_surface
 
@@ -61,6 +65,83 @@ def make_raster(scene: Scene, surface: Surface) -> Raster:
     )
 
 
+def make_morph(scene: Scene, surface: Surface) -> arch.Morph:
+    """The template → belly morph: x between the tendons, cross-sections of radius r(x)."""
+    g = scene.geometry
+    lo, hi = surface.bounds
+    x_a, x_b = lo[0] + g.tendon_length, hi[0] - g.tendon_length
+    if g.kind == GeometryKind.MUSCLE:
+        from muscle_fenics.meshes.cylinder import radius_profile
+
+        def radius(x):
+            return radius_profile(x - lo[0], g.length, g.belly_radius, g.tendon_radius,
+                                  g.tendon_length)
+
+        return arch.Morph(x_a, x_b, radius, scene.fibers.margin)
+    return arch.Morph(x_a, x_b, _radius_from_surface(surface), scene.fibers.margin)
+
+
+def _radius_from_surface(surface: Surface, bins: int = 64):
+    """r(x): largest distance of the surface's vertices from the x axis, per x bin (a surface
+    file's muscle is assumed to lie along x, centred on the axis y = z = 0)."""
+    v = surface.vertices
+    lo, hi = surface.bounds
+    edges = np.linspace(lo[0], hi[0], bins + 1)
+    which = np.clip(np.searchsorted(edges, v[:, 0]) - 1, 0, bins - 1)
+    r = np.zeros(bins)
+    np.maximum.at(r, which, np.hypot(v[:, 1], v[:, 2]))
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    return lambda x: np.interp(x, centres, r)
+
+
+@dataclass(frozen=True, slots=True)
+class FiberPlan:
+    """Fiber count and force from the insertion area and the paper's density."""
+
+    architecture: arch.Architecture
+    insertion_area: float
+    reference_area: float
+    n_fibers: int
+    F0: float
+
+
+def plan_fibers(scene: Scene, morph: arch.Morph) -> FiberPlan:
+    """Nbf = round(ρ A) with ρ = 150 fibers / the bipennate insertion area, F0 = Nbf × 1000/150
+    N (both overridable), as in the paper."""
+    f = scene.fibers
+    a = arch.insertion_area(f.architecture, morph)
+    a_ref = arch.insertion_area(arch.Architecture.BIPENNATE, morph)
+    n = f.n_fibers or max(1, int(round(f.reference_fibers * a / a_ref)))
+    F0 = f.max_isometric_force or f.reference_force * n / f.reference_fibers
+    return FiberPlan(f.architecture, a, a_ref, n, F0)
+
+
+def hill_law(scene: Scene) -> HillLaw:
+    f = scene.fibers
+    return HillLaw(fl_width=f.fl_width, max_contraction_velocity=f.max_contraction_velocity,
+                   fv_shape=f.fv_shape, eccentric_max=f.eccentric_max,
+                   force_length=f.force_length, force_velocity=f.force_velocity,
+                   passive=f.passive)
+
+
+def make_tendon_springs(scene: Scene, surface: Surface) -> tuple[arch.FiberSet, float]:
+    """Straight springs along x through each tendon (seeds spread over its cross-section) and
+    the cross-section of one spring."""
+    g, ts = scene.geometry, scene.tendon_springs
+    lo, hi = surface.bounds
+    morph = make_morph(scene, surface)
+    r_t = float(morph.radius(lo[0] + 0.5 * g.tendon_length))
+    seeds = arch.sunflower(ts.n_springs) * r_t * scene.fibers.margin
+    lines = []
+    for x0, x1 in ((lo[0], lo[0] + g.tendon_length), (hi[0] - g.tendon_length, hi[0])):
+        eps = 1e-3 * (x1 - x0)
+        xs = np.linspace(x0 + eps, x1 - eps, ts.segments + 1)
+        for y, z in seeds:
+            lines.append(np.column_stack([xs, np.full_like(xs, y), np.full_like(xs, z)]))
+    area = ts.cross_section or np.pi * r_t ** 2 / ts.n_springs
+    return arch.polylines(np.array(lines)), area
+
+
 @dataclass
 class Simulation:
     scene: Scene
@@ -71,14 +152,14 @@ class Simulation:
     stepper: Stepper
     models: list[str]
     setup_s: float
+    activation: Activation
+    fibers: Fibers | None = None
+    plan: FiberPlan | None = None
 
     @property
     def n_dofs(self) -> int:
         imap = self.u.function_space.dofmap.index_map
         return imap.size_global * 3
-
-    def activation(self, t: float) -> float:
-        return self.scene.activation.constant
 
     def tendon_forces(self) -> dict[str, float]:
         return self.boundary.end_forces(self.stepper.internal_force())
@@ -158,7 +239,19 @@ class Simulation:
             "surface_volume_m3": self.surface.volume,
             "material_volume_m3": r.material_volume,
             "setup_s": self.setup_s,
+            "activation": self.activation.describe(),
+            **_fiber_summary(self.plan, self.fibers),
         }
+
+
+def _fiber_summary(plan: FiberPlan | None, fibers: Fibers | None) -> dict:
+    if plan is None:
+        return {"n_fibers": 0, "n_segments": 0, "F0_N": 0.0, "insertion_area_m2": 0.0}
+    out = {"architecture": plan.architecture.value, "n_fibers": plan.n_fibers,
+           "F0_N": plan.F0, "insertion_area_m2": plan.insertion_area,
+           "reference_insertion_area_m2": plan.reference_area}
+    out["n_segments"] = len(fibers.fibers.segments) if fibers is not None else 1
+    return out
 
 
 def _progress(total: int, enabled: bool):
@@ -187,6 +280,22 @@ def build(scene: Scene, comm=None) -> Simulation:
     boundary = Boundary(scene, V, u)
     energy = matrix.energy(u)
     models = ["matrix"]
+    activation = make_activation(scene)
+    vector_terms = []
+    fibers, plan = None, None
+    if scene.fibers.architecture is not None:
+        morph = make_morph(scene, surface)
+        plan = plan_fibers(scene, morph)
+        fiber_set = arch.make_fibers(plan.architecture, plan.n_fibers,
+                                     scene.fibers.segments_per_fiber, morph)
+        fibers = Fibers(V, fiber_set, hill_law(scene), plan.F0, activation)
+        vector_terms.append(fibers)
+        models.append("fibers")
+    if scene.tendon_springs.enabled:
+        springs, area = make_tendon_springs(scene, surface)
+        vector_terms.append(TendonSprings(V, springs, scene.tendon_springs.youngs_modulus,
+                                          area))
+        models.append("tendon_springs")
     loads = []
     if boundary.has_point_loads:
         loads.append(_PointLoads(boundary))
@@ -196,7 +305,7 @@ def build(scene: Scene, comm=None) -> Simulation:
     physics = Physics(
         u=u, energy=energy, bcs=boundary.bcs, update=boundary.update,
         mass_density=matrix.mass_density(scene.materials.density) if dynamic else None,
-        loads=loads, external_energy=boundary.external_energy(),
+        loads=loads, external_energy=boundary.external_energy(), vector_terms=vector_terms,
     )
     if physics.external_energy is not None:
         models.append("area_loads")
@@ -213,7 +322,7 @@ def build(scene: Scene, comm=None) -> Simulation:
     stepper = Stepper(physics, options, solver.dt)
     boundary.update(0.0)
     return Simulation(scene, surface, grid, u, boundary, stepper, models,
-                      time.perf_counter() - t0)
+                      time.perf_counter() - t0, activation, fibers, plan)
 
 
 class _PointLoads:
@@ -222,5 +331,5 @@ class _PointLoads:
     def __init__(self, boundary: Boundary):
         self.boundary = boundary
 
-    def add_residual(self, b_local: np.ndarray) -> None:
+    def add_residual(self, b_local: np.ndarray, state) -> None:
         self.boundary.add_point_loads(b_local)

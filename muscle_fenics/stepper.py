@@ -47,6 +47,7 @@ import ufl.algorithms
 
 from muscle_fenics import petsc as mp
 from muscle_fenics.scene import Preconditioner, Scheme
+from muscle_fenics.state import StepState
 
 
 class StepFailure(RuntimeError):
@@ -54,9 +55,14 @@ class StepFailure(RuntimeError):
 
 
 class VectorTerm(typing.Protocol):
-    """A residual contribution assembled outside UFL (point loads, embedded models)."""
+    """A residual contribution assembled outside UFL (point loads, embedded models).
 
-    def add_residual(self, b_local: np.ndarray) -> None: ...
+    ``add_residual`` adds into the local (owned + ghost) residual array. Terms with a tangent
+    also provide ``node_pairs()`` (global node pairs their Jacobian blocks touch, to extend the
+    sparsity pattern once), ``set_dirichlet_mask(fn)`` and ``add_jacobian(A, state)``.
+    """
+
+    def add_residual(self, b_local: np.ndarray, state: StepState) -> None: ...
 
 
 @dataclass
@@ -145,7 +151,12 @@ class Stepper:
         self.R = mp.SplitForm(residual, jit_params)
         self.Jf = mp.SplitForm(jacobian, jit_params)
         self.f_int_form = mp.SplitForm(f_int, jit_params)
-        self.A = self.Jf.create_matrix()
+        self.jacobian_terms = [t for t in physics.vector_terms if hasattr(t, "add_jacobian")]
+        self.A = self._create_matrix()
+        if self.jacobian_terms:
+            constrained = self._constrained_nodes(V, physics.bcs)
+            for term in self.jacobian_terms:
+                term.set_dirichlet_mask(constrained)
         self.b = self.R.create_vector()
         self.x = u.vector.copy()
         self.f_int = self.f_int_form.create_vector()
@@ -156,9 +167,48 @@ class Stepper:
         )
         self.snes.setFunction(self._F, self.b)
         self.snes.setJacobian(self._J, self.A, self.A)
+        self.t_new = 0.0
         self.total_newton = 0
         self.total_ksp = 0
         self._residual_norms: list[float] = []
+
+    def _create_matrix(self):
+        """The Jacobian matrix: the FEM pattern extended by the embedded terms' node pairs."""
+        if not self.jacobian_terms:
+            return self.Jf.create_matrix()
+        imap = self.V.dofmap.index_map
+        rows, cols = [], []
+        for term in self.jacobian_terms:
+            r, c = term.node_pairs()
+            rows.append(r)
+            cols.append(c)
+        return mp.create_extended_matrix(self.Jf.parts[0], imap, np.concatenate(rows),
+                                         np.concatenate(cols))
+
+    @staticmethod
+    def _constrained_nodes(V, bcs):
+        """fn(global nodes (n,)) -> (n, 3) bool: which components are Dirichlet dofs."""
+        from mpi4py import MPI
+
+        imap = V.dofmap.index_map
+        local = [np.zeros(0, dtype=np.int64)]
+        for bc in bcs:
+            dofs, first_ghost = bc.dof_indices()
+            owned = dofs[:first_ghost]
+            local.append(imap.local_to_global(owned // 3) * 3 + owned % 3)
+        keys = np.unique(np.concatenate(V.mesh.comm.allgather(np.concatenate(local))))
+
+        def constrained(nodes):
+            k = nodes[:, None] * 3 + np.arange(3)[None, :]
+            return np.isin(k, keys)
+
+        del MPI
+        return constrained
+
+    def _step_state(self) -> StepState:
+        dynamic = self.options.scheme != Scheme.QUASISTATIC
+        return StepState(self.physics.u.x.array, self.u_n.x.array,
+                         float(self.dt.value) if dynamic else None, self.t_new)
 
     # -------------------------------------------------------------- PETSc callbacks
     def _set_state(self, x) -> None:
@@ -174,9 +224,10 @@ class Stepper:
         self.R.assemble_vector(b)
         terms = self.physics.vector_terms + self.physics.loads
         if terms:
+            state = self._step_state()
             with b.localForm() as bl:
                 for term in terms:
-                    term.add_residual(bl.array)
+                    term.add_residual(bl.array, state)
         self.Jf.apply_lifting(b, self.physics.bcs, x, -1.0)
         b.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
         if self.mass is not None:
@@ -212,6 +263,10 @@ class Stepper:
         self._set_state(x)
         A.zeroEntries()
         self.Jf.assemble_matrix(A, self.physics.bcs)
+        if self.jacobian_terms:
+            state = self._step_state()
+            for term in self.jacobian_terms:
+                term.add_jacobian(A, state)
         A.assemble()
         if self.mass is not None:
             A.setDiagonal(self._lumped_diagonal(), addv=mp.ADD)
@@ -226,9 +281,10 @@ class Stepper:
             fl.set(0.0)
         self.f_int_form.assemble_vector(f)
         if self.physics.vector_terms:
+            state = self._step_state()
             with f.localForm() as fl:
                 for term in self.physics.vector_terms:
-                    term.add_residual(fl.array)
+                    term.add_residual(fl.array, state)
         f.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
         f.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
         with f.localForm() as fl:
@@ -236,6 +292,7 @@ class Stepper:
 
     def _try(self, t: float, h: float) -> tuple[bool, str, int, int]:
         self.dt.value = h
+        self.t_new = t
         self.physics.update(t)
         # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
         self._residual_norms.clear()

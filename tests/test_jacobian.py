@@ -11,13 +11,22 @@ from muscle_fenics.scene import load_scene
 from muscle_fenics.simulation import build
 
 
-@pytest.mark.parametrize("overrides", [
-    ["solver.scheme=quasistatic"],
-    ["solver.scheme=newton", "solver.rayleigh_mass=20.0", "solver.rayleigh_stiffness=0.01"],
-    ["solver.scheme=linearized", "grid.volumetric=full"],
-], ids=["quasistatic", "newton-rayleigh", "linearized-full"])
-def test_jacobian_matches_central_differences(overrides):
-    sim = build(load_scene(SCENES / "muscle.toml", overrides))
+FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
+
+
+@pytest.mark.parametrize("scene, overrides", [
+    ("muscle", ["solver.scheme=quasistatic"]),
+    ("muscle", ["solver.scheme=newton", "solver.rayleigh_mass=20.0",
+                "solver.rayleigh_stiffness=0.01"]),
+    ("muscle", ["solver.scheme=linearized", "grid.volumetric=full"]),
+    ("parallel", ["solver.scheme=quasistatic", *FIBERS]),
+    ("bipennate", ["solver.scheme=newton", *FIBERS]),
+    ("pennate", ["solver.scheme=linearized", "fibers.force_velocity=paper", "solver.dt=0.1",
+                 *FIBERS]),
+], ids=["quasistatic", "newton-rayleigh", "linearized-full", "parallel-quasistatic",
+        "bipennate-newton", "pennate-paper-fv"])
+def test_jacobian_matches_central_differences(scene, overrides):
+    sim = build(load_scene(SCENES / f"{scene}.toml", overrides))
     st = sim.stepper
     sim.boundary.update(0.05)
     rng = np.random.default_rng(0)

@@ -1,0 +1,234 @@
+"""Fiber architectures from cuboid templates, rational Bézier curves and a morph.
+
+Template space is the unit cuboid (u, v, w) ∈ [0, 1]³: u along the muscle's long axis, (v, w)
+across it. A fiber is a rational Bézier curve
+
+    C(t) = Σ_i B_i^n(t) ω_i P_i / Σ_i B_i^n(t) ω_i,   B_i^n the Bernstein polynomials,
+
+through template control points P_i. The morph onto the muscle is one-to-one:
+
+    x = x_a + u (x_b − x_a),   (y, z) = m · r(x) · D(v, w),
+
+with [x_a, x_b] the belly (between the tendons), r(x) the muscle's radius profile, m < 1 a
+margin that keeps fibers inside the surface, and D the Shirley–Chiu concentric map of the unit
+square onto the unit disk (area-preserving up to a constant, with a closed-form inverse).
+Fibers are then resampled at equally spaced points along their physical length.
+
+Architectures (each also names its insertion aponeurosis in template space, whose morphed
+area sets the fiber count, as in the paper):
+
+- ``parallel``: straight fibers u: 0 → 1 at seeds (v, w) spread evenly over the cross-section;
+  insertion surface: the cross-section at the insertion end of the belly;
+- ``pennate`` (unipennate): fibers from the w = 0 face (u ∈ [0, 1 − δ]) to the w = 1 face
+  (u ∈ [δ, 1]), a quadratic rational Bézier with a slight bow; insertion: the w = 1 face
+  strip u ∈ [δ, 1];
+- ``bipennate``: two mirrored halves, from the outer faces w = 0 and w = 1 (u ∈ [0, 1 − δ]) to
+  the central aponeurosis w = ½ (u ∈ [δ, 1]); insertion: that central sheet.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import comb
+
+
+class Architecture(str, enum.Enum):
+    """Fiber architecture of a cuboid template: ``parallel`` | ``pennate`` | ``bipennate``."""
+
+    PARALLEL = "parallel"
+    PENNATE = "pennate"
+    BIPENNATE = "bipennate"
+
+
+PENNATION_SHIFT = 0.4
+"""δ: how far along u a pennate fiber travels while crossing from one face to the other."""
+
+BOW = 0.08
+"""Sideways offset (template units) of the middle control point of pennate fibers."""
+
+MIDDLE_WEIGHT = 2.0
+"""ω of the middle control point of the quadratic rational Bézier fibers."""
+
+
+# ------------------------------------------------------------------ curves
+def rational_bezier(control: np.ndarray, weights: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Points C(t) of rational Bézier curves: ``control`` (..., n+1, 3), ``weights``
+    (..., n+1), ``t`` (m,) → (..., m, 3)."""
+    n = control.shape[-2] - 1
+    i = np.arange(n + 1)
+    basis = comb(n, i)[None, :] * t[:, None] ** i * (1 - t[:, None]) ** (n - i)  # (m, n+1)
+    wb = basis[None] * weights[..., None, :]  # (..., m, n+1)
+    num = np.einsum("...mi,...id->...md", wb, control)
+    return num / wb.sum(axis=-1)[..., None]
+
+
+# ------------------------------------------------------------------ square ↔ disk
+def square_to_disk(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Shirley–Chiu concentric map [0,1]² → unit disk, (..., 2)."""
+    a, b = 2 * np.asarray(v) - 1, 2 * np.asarray(w) - 1
+    r = np.where(np.abs(a) > np.abs(b), a, b)
+    safe_a = np.where(a == 0, 1e-300, a)
+    safe_b = np.where(b == 0, 1e-300, b)
+    phi = np.where(np.abs(a) > np.abs(b), np.pi / 4 * b / safe_a,
+                   np.pi / 2 - np.pi / 4 * a / safe_b)
+    phi = np.where((a == 0) & (b == 0), 0.0, phi)
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
+
+
+def disk_to_square(d: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`square_to_disk`, (..., 2) → (..., 2) in [0,1]²."""
+    x, y = d[..., 0], d[..., 1]
+    r = np.hypot(x, y)
+    phi = np.arctan2(y, x)
+    phi = np.where(phi < -np.pi / 4, phi + 2 * np.pi, phi)
+    a = np.empty_like(r)
+    b = np.empty_like(r)
+    s1 = phi < np.pi / 4
+    s2 = (phi >= np.pi / 4) & (phi < 3 * np.pi / 4)
+    s3 = (phi >= 3 * np.pi / 4) & (phi < 5 * np.pi / 4)
+    s4 = phi >= 5 * np.pi / 4
+    a[s1], b[s1] = r[s1], phi[s1] * 4 / np.pi * r[s1]
+    b[s2], a[s2] = r[s2], -(phi[s2] - np.pi / 2) * 4 / np.pi * r[s2]
+    a[s3], b[s3] = -r[s3], -(phi[s3] - np.pi) * 4 / np.pi * r[s3]
+    b[s4], a[s4] = -r[s4], (phi[s4] - 3 * np.pi / 2) * 4 / np.pi * r[s4]
+    return np.stack([(a + 1) / 2, (b + 1) / 2], axis=-1)
+
+
+def sunflower(n: int) -> np.ndarray:
+    """n points spread evenly over the unit disk (Vogel's spiral), (n, 2)."""
+    k = np.arange(n) + 0.5
+    r = np.sqrt(k / n)
+    theta = k * np.pi * (3 - np.sqrt(5))
+    return np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+
+
+# ------------------------------------------------------------------ morph
+@dataclass(frozen=True, slots=True)
+class Morph:
+    """Template cuboid → muscle belly: x from x_a to x_b, cross-sections scaled by r(x)."""
+
+    x_a: float
+    x_b: float
+    radius: object  # callable r(x)
+    margin: float = 0.92
+
+    def __call__(self, uvw: np.ndarray) -> np.ndarray:
+        uvw = np.asarray(uvw, dtype=np.float64)
+        x = self.x_a + uvw[..., 0] * (self.x_b - self.x_a)
+        d = square_to_disk(uvw[..., 1], uvw[..., 2])
+        s = self.margin * self.radius(x)
+        return np.stack([x, s * d[..., 0], s * d[..., 1]], axis=-1)
+
+
+def surface_area(morph: Morph, u_range, v_range, w_value=None, u_value=None, n=64) -> float:
+    """Area of the morphed template face w = w_value (u, v ranges) or u = u_value
+    (v, w ∈ [0, 1]), by triangulating an n × n grid of it."""
+    s = np.linspace(0, 1, n + 1)
+    if u_value is None:
+        uu = u_range[0] + s * (u_range[1] - u_range[0])
+        vv = v_range[0] + s * (v_range[1] - v_range[0])
+        U, V = np.meshgrid(uu, vv, indexing="ij")
+        uvw = np.stack([U, V, np.full_like(U, w_value)], -1)
+    else:
+        V, W = np.meshgrid(s, s, indexing="ij")
+        uvw = np.stack([np.full_like(V, u_value), V, W], -1)
+    X = morph(uvw)
+    a, b, c, d = X[:-1, :-1], X[1:, :-1], X[:-1, 1:], X[1:, 1:]
+    t1 = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=-1)
+    t2 = 0.5 * np.linalg.norm(np.cross(b - d, c - d), axis=-1)
+    return float(t1.sum() + t2.sum())
+
+
+def insertion_area(arch: Architecture, morph: Morph) -> float:
+    """Morphed area of the architecture's insertion surface, m²."""
+    d = PENNATION_SHIFT
+    if arch == Architecture.PARALLEL:
+        return surface_area(morph, None, None, u_value=1.0)
+    if arch == Architecture.PENNATE:
+        return surface_area(morph, (d, 1.0), (0.0, 1.0), w_value=1.0)
+    return surface_area(morph, (d, 1.0), (0.0, 1.0), w_value=0.5)
+
+
+# ------------------------------------------------------------------ fibers
+def _grid_seeds(n: int, aspect: float) -> np.ndarray:
+    """About n points on a jitter-free grid over [0,1]² with n_u / n_v ≈ aspect."""
+    nv = max(1, int(round(np.sqrt(n / aspect))))
+    nu = max(1, int(np.ceil(n / nv)))
+    gu = (np.arange(nu) + 0.5) / nu
+    gv = (np.arange(nv) + 0.5) / nv
+    seeds = np.stack(np.meshgrid(gu, gv, indexing="ij"), -1).reshape(-1, 2)
+    return seeds[:n]
+
+
+def template_fibers(arch: Architecture, n_fibers: int) -> tuple[np.ndarray, np.ndarray]:
+    """Control points (f, 3, 3) and weights (f, 3) of quadratic rational Bézier fibers."""
+    d = PENNATION_SHIFT
+    if arch == Architecture.PARALLEL:
+        vw = disk_to_square(sunflower(n_fibers))
+        p0 = np.column_stack([np.zeros(n_fibers), vw])
+        p2 = np.column_stack([np.ones(n_fibers), vw])
+        p1 = 0.5 * (p0 + p2)
+        weights = np.ones((n_fibers, 3))
+        return np.stack([p0, p1, p2], axis=1), weights
+    if arch == Architecture.PENNATE:
+        seeds = _grid_seeds(n_fibers, aspect=2.0)
+        u0 = seeds[:, 0] * (1 - d)
+        v = seeds[:, 1]
+        p0 = np.column_stack([u0, v, np.zeros(n_fibers)])
+        p2 = np.column_stack([u0 + d, v, np.ones(n_fibers)])
+        p1 = 0.5 * (p0 + p2) + np.array([-BOW, 0.0, 0.0])
+        weights = np.tile([1.0, MIDDLE_WEIGHT, 1.0], (n_fibers, 1))
+        return np.stack([p0, p1, p2], axis=1), weights
+    half = n_fibers // 2
+    halves = []
+    for n_side, w_outer in ((n_fibers - half, 0.0), (half, 1.0)):
+        seeds = _grid_seeds(n_side, aspect=2.0)
+        u0 = seeds[:, 0] * (1 - d)
+        v = seeds[:, 1]
+        p0 = np.column_stack([u0, v, np.full(n_side, w_outer)])
+        p2 = np.column_stack([u0 + d, v, np.full(n_side, 0.5)])
+        p1 = 0.5 * (p0 + p2) + np.array([-BOW, 0.0, 0.0])
+        halves.append(np.stack([p0, p1, p2], axis=1))
+    control = np.concatenate(halves)
+    return control, np.tile([1.0, MIDDLE_WEIGHT, 1.0], (n_fibers, 1))
+
+
+def resample(curves: np.ndarray, n_segments: int) -> np.ndarray:
+    """Equally spaced points (by arc length) along densely sampled curves (f, m, 3) →
+    (f, n_segments + 1, 3)."""
+    seg = np.linalg.norm(np.diff(curves, axis=1), axis=2)
+    s = np.concatenate([np.zeros((len(curves), 1)), np.cumsum(seg, axis=1)], axis=1)
+    out = np.empty((len(curves), n_segments + 1, 3))
+    for f in range(len(curves)):
+        target = np.linspace(0, s[f, -1], n_segments + 1)
+        for k in range(3):
+            out[f, :, k] = np.interp(target, s[f], curves[f, :, k])
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class FiberSet:
+    """Polylines: ``points`` (f·(n+1), 3) and ``segments`` (f·n, 2) indices into them."""
+
+    points: np.ndarray
+    segments: np.ndarray
+    n_fibers: int
+    segments_per_fiber: int
+
+
+def polylines(lines: np.ndarray) -> FiberSet:
+    """(f, n+1, 3) point rows → a FiberSet with consecutive segments per fiber."""
+    f, m, _ = lines.shape
+    idx = np.arange(f * m).reshape(f, m)
+    segments = np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], axis=1)
+    return FiberSet(lines.reshape(-1, 3), segments, f, m - 1)
+
+
+def make_fibers(arch: Architecture, n_fibers: int, n_segments: int, morph: Morph) -> FiberSet:
+    """The architecture's fibers morphed onto the muscle, n_segments equal segments each."""
+    control, weights = template_fibers(arch, n_fibers)
+    dense = morph(rational_bezier(control, weights, np.linspace(0, 1, 8 * n_segments + 1)))
+    return polylines(resample(dense, n_segments))

@@ -1,0 +1,90 @@
+"""Embedded Hill fibers: many contractile polylines inside the coarse hexes (paper Sec. 2.3).
+
+Every segment of every fiber is a Hill contractile element (:mod:`muscle_fenics.hill`) with
+optimal length Lc0 = its initial length (the paper: "Lc0 was automatically set as initial fiber
+length") and maximal force F0 / Nbf, so that a fiber carries F0 / Nbf in isometric tetanus and
+the Nbf fibers together F0. Positions and velocities come from the grid through the embedding,
+forces go up as Jᵀf and tangents as JᵀKJ (:mod:`muscle_fenics.lines`). The activation a(t) is
+uniform over the muscle.
+"""
+
+from __future__ import annotations
+
+import typing
+
+import numpy as np
+
+from muscle_fenics.architecture import FiberSet
+from muscle_fenics.hill import ForceVelocity, HillLaw
+from muscle_fenics.lines import EmbeddedLines
+from muscle_fenics.state import StepState
+
+
+class Fibers:
+    """The fiber model: a :class:`FiberSet` embedded in V with a Hill law."""
+
+    name = "fibers"
+
+    def __init__(self, V, fibers: FiberSet, law: HillLaw, max_isometric_force: float,
+                 activation: typing.Callable[[float], float]):
+        if max_isometric_force <= 0:
+            raise ValueError(f"fibers.max_isometric_force = {max_isometric_force}: must be > 0")
+        self.fibers = fibers
+        self.law = law
+        self.activation = activation
+        self.F0 = max_isometric_force
+        self.lines = EmbeddedLines(V, fibers.points, fibers.segments, what="fiber points")
+        self.optimal_length = self.lines.rest_length
+        self.fmax = max_isometric_force / fibers.n_fibers
+        self.last_tension = np.zeros(len(fibers.segments))
+
+    def tension(self, t: float, dynamic: bool):
+        a = float(self.activation(t))
+        law = self.law
+
+        def T(lam, rate):
+            if not dynamic and law.force_velocity != ForceVelocity.NONE:
+                rate = np.zeros_like(rate)
+            return law.force(a, lam, rate, self.fmax)
+
+        return T
+
+    def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
+        self.last_tension = self.lines.add_residual(
+            b_local, state, self.tension(state.t, state.dt is not None))
+
+    def add_jacobian(self, A, state: StepState) -> None:
+        self.lines.add_jacobian(A, state, self.tension(state.t, state.dt is not None))
+
+    def node_pairs(self):
+        return self.lines.node_pairs()
+
+    def set_dirichlet_mask(self, constrained):
+        self.lines.set_dirichlet_mask(constrained)
+
+
+class TendonSprings:
+    """Linear springs T = E A (λ − 1) embedded along the fiber paths inside the tendons."""
+
+    name = "tendon_springs"
+
+    def __init__(self, V, springs: FiberSet, youngs_modulus: float, cross_section: float):
+        self.springs = springs
+        self.EA = youngs_modulus * cross_section
+        self.lines = EmbeddedLines(V, springs.points, springs.segments, what="tendon spring points")
+
+    def _tension(self, lam, rate):
+        T = self.EA * (lam - 1.0)
+        return T, np.full_like(lam, self.EA), np.zeros_like(lam)
+
+    def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
+        self.lines.add_residual(b_local, state, self._tension)
+
+    def add_jacobian(self, A, state: StepState) -> None:
+        self.lines.add_jacobian(A, state, self._tension)
+
+    def node_pairs(self):
+        return self.lines.node_pairs()
+
+    def set_dirichlet_mask(self, constrained):
+        self.lines.set_dirichlet_mask(constrained)

@@ -1,0 +1,149 @@
+"""Line elements embedded in the grid: the shared machinery of fibers and tendon springs.
+
+Points are embedded once (:class:`muscle_fenics.embedding.Embedding`); segments join them.
+Per residual evaluation:
+
+1. each rank maps its owned points down, x = X + J u (and x_n from u_n), and one allreduce
+   gives every rank all point positions;
+2. every rank evaluates all segments (vectorised numpy, identical on every rank);
+3. each rank adds Jᵀ f for the points it owns into its local residual (the assembler's
+   reverse ghost scatter completes it).
+
+Jacobian: the segment tangents K (3×3, see :mod:`muscle_fenics.segments`) go up as JᵀKJ: block
+(i, j) of node pair (i ∈ hex(a), j ∈ hex(b)) receives ± N_a,i N_b,j K for point pair (a, b).
+The map from segment tangents to node-pair blocks is a sparse matrix built once, so a Jacobian
+update is one sparse product and one ``setValuesBlockedIJV`` call with global indices. Rows of
+points owned elsewhere are never written; rows and columns of Dirichlet dofs are masked out
+(they keep DOLFINx's identity rows). The node pairs extend the FEM sparsity pattern once
+(serially, all of them; under MPI those whose column is not on the rank are allocated by PETSc
+at the first assembly).
+"""
+
+from __future__ import annotations
+
+import typing
+
+import numpy as np
+import scipy.sparse
+
+from muscle_fenics.embedding import Embedding
+from muscle_fenics.segments import segment_forces
+from muscle_fenics.state import StepState
+
+
+class EmbeddedLines:
+    """Segments between embedded points, with a tension law per segment set by the owner."""
+
+    def __init__(self, V, points: np.ndarray, segments: np.ndarray, what: str):
+        from mpi4py import MPI
+
+        self.V = V
+        self.comm = V.mesh.comm
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.segments = np.ascontiguousarray(segments, dtype=np.int64)
+        if len(self.segments) == 0:
+            raise ValueError(f"no {what} segments")
+        self.emb = Embedding(V, self.points, what=what)
+        n = len(self.points)
+        imap = V.dofmap.index_map
+        # every point's 8 global node indices and shape values, known on every rank
+        dofs = np.zeros((n, 8), dtype=np.int64)
+        shape = np.zeros((n, 8))
+        dofs[self.emb.owned] = imap.local_to_global(self.emb.dofs.ravel()).reshape(-1, 8)
+        shape[self.emb.owned] = self.emb.N
+        self.point_dofs = self.comm.allreduce(dofs, op=MPI.SUM)
+        self.point_shape = self.comm.allreduce(shape, op=MPI.SUM)
+        self.owned_mask = np.zeros(n, dtype=bool)
+        self.owned_mask[self.emb.owned] = True
+        self._jacobian_map = None
+        L0 = np.linalg.norm(self.points[self.segments[:, 1]] - self.points[self.segments[:, 0]],
+                            axis=1)
+        if np.any(L0 <= 0):
+            raise ValueError(f"{what}: {int(np.sum(L0 <= 0))} segments have zero length")
+        self.rest_length = L0
+
+    # ------------------------------------------------------------------ kinematics
+    def displacements(self, u_local: np.ndarray) -> np.ndarray:
+        """J u for every point, (n, 3), on every rank."""
+        from mpi4py import MPI
+
+        out = np.zeros((len(self.points), 3))
+        out[self.emb.owned] = self.emb.positions(u_local)
+        return self.comm.allreduce(out, op=MPI.SUM)
+
+    def evaluate(self, state: StepState, tension, with_tangent: bool):
+        """Segment tensions, directions and tangents at ``state``."""
+        x = self.points + self.displacements(state.u)
+        xn = self.points + self.displacements(state.u_n) if state.dt is not None else x
+        p, q = self.segments[:, 0], self.segments[:, 1]
+        return segment_forces(x[p], x[q], xn[p], xn[q], self.rest_length, state.dt, tension,
+                              with_tangent)
+
+    # ------------------------------------------------------------------ residual
+    def add_residual(self, b_local: np.ndarray, state: StepState, tension) -> np.ndarray:
+        """b += Jᵀ r for the owned points; returns the segment tensions."""
+        T, e, _ = self.evaluate(state, tension, with_tangent=False)
+        f = np.zeros((len(self.points), 3))
+        r = T[:, None] * e
+        np.add.at(f, self.segments[:, 1], r)
+        np.add.at(f, self.segments[:, 0], -r)
+        self.emb.add_forces(b_local, f[self.emb.owned])
+        return T
+
+    # ------------------------------------------------------------------ Jacobian
+    def node_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) global node indices of every block this rank writes."""
+        m = self._map()
+        return m["rows"], m["cols"]
+
+    def _map(self):
+        if self._jacobian_map is not None:
+            return self._jacobian_map
+        p, q = self.segments[:, 0], self.segments[:, 1]
+        s = np.arange(len(self.segments))
+        # blocks (a, b, sign) of every segment: (p,p,+), (p,q,-), (q,p,-), (q,q,+)
+        a = np.concatenate([p, p, q, q])
+        b = np.concatenate([p, q, p, q])
+        sign = np.concatenate([np.ones_like(s), -np.ones_like(s), -np.ones_like(s),
+                               np.ones_like(s)]).astype(np.float64)
+        seg = np.concatenate([s, s, s, s])
+        keep = self.owned_mask[a]
+        a, b, sign, seg = a[keep], b[keep], sign[keep], seg[keep]
+        # node level: 8 × 8 per point pair
+        rows = self.point_dofs[a][:, :, None].repeat(8, axis=2).reshape(-1)
+        cols = self.point_dofs[b][:, None, :].repeat(8, axis=1).reshape(-1)
+        w = (sign[:, None, None] * self.point_shape[a][:, :, None]
+             * self.point_shape[b][:, None, :]).reshape(-1)
+        seg = np.repeat(seg, 64)
+        n_nodes = self.V.dofmap.index_map.size_global
+        key = rows * n_nodes + cols
+        unique, inverse = np.unique(key, return_inverse=True)
+        S = scipy.sparse.csr_matrix((w, (inverse.reshape(-1), seg)),
+                                    shape=(len(unique), len(self.segments)))
+        urows, ucols = unique // n_nodes, unique % n_nodes
+        row_ids, ncol = np.unique(urows, return_counts=True)
+        indptr = np.concatenate([[0], np.cumsum(ncol)]).astype(np.int32)
+        self._jacobian_map = {
+            "S": S, "rows": urows, "cols": ucols, "rowmap": row_ids.astype(np.int32),
+            "indptr": indptr, "indices": ucols.astype(np.int32),
+            "mask": np.ones((len(unique), 3, 3)),
+        }
+        return self._jacobian_map
+
+    def set_dirichlet_mask(self, constrained_global: typing.Callable[[np.ndarray], np.ndarray]):
+        """Zero rows/columns of constrained dofs: ``constrained_global(nodes)`` -> (n, 3) bool."""
+        m = self._map()
+        rc = constrained_global(m["rows"])
+        cc = constrained_global(m["cols"])
+        m["mask"] = (~rc)[:, :, None] * (~cc)[:, None, :]
+
+    def add_jacobian(self, A, state: StepState, tension) -> None:
+        """A += Jᵀ K J (global indices, ADD; A is not assembled here)."""
+        from petsc4py import PETSc
+
+        _, _, K = self.evaluate(state, tension, with_tangent=True)
+        m = self._map()
+        # petsc4py's blocked IJV takes each 3×3 block's values contiguously (row-major)
+        values = (m["S"] @ K.reshape(-1, 9)).reshape(-1, 3, 3) * m["mask"]
+        A.setValuesBlockedIJV(m["indptr"], m["indices"], values.reshape(-1),
+                              addv=PETSc.InsertMode.ADD, rowmap=m["rowmap"])

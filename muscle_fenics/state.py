@@ -1,0 +1,18 @@
+"""The state of a time step as the vector terms (embedded models, point loads) see it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class StepState:
+    """Local displacement arrays (owned + ghost, ghosts current) now and at the last accepted
+    step, the step Δt (None when quasi-static: no rates), and the time t of the new state."""
+
+    u: np.ndarray
+    u_n: np.ndarray
+    dt: float | None
+    t: float
