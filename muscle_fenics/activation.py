@@ -67,6 +67,7 @@ def make_activation(scene: Scene) -> Activation:
     if act.ramp is not None:
         r = act.ramp
         t1 = r.t1 if r.t1 > r.t0 else r.t0 + 1e-12
-        return Activation([r.t0, t1], [r.a0, r.a1], f"ramp {r.a0} -> {r.a1} over [{r.t0}, {r.t1}] s")
+        source = f"ramp {r.a0} -> {r.a1} over [{r.t0}, {r.t1}] s"
+        return Activation([r.t0, t1], [r.a0, r.a1], source)
     c = 0.0 if act.constant is None else act.constant
     return Activation([0.0], [c], f"constant {c}")

@@ -19,12 +19,12 @@ from muscle_fenics import architecture as arch
 from muscle_fenics.activation import Activation, make_activation
 from muscle_fenics.boundary import Boundary
 from muscle_fenics.fibers import Fibers, TendonSprings
-from muscle_fenics.hill import HillLaw
 from muscle_fenics.grid import Grid, Raster, rasterise
+from muscle_fenics.hill import HillLaw
 from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.matrix import Matrix
 from muscle_fenics.output import FieldsWriter, ForcesWriter, write_summary
-from muscle_fenics.scene import GeometryKind, ModelKind, Scene, Scheme, Tissue
+from muscle_fenics.scene import GeometryKind, Scene, Scheme, Tissue
 from muscle_fenics.stepper import Physics, SolverOptions, StepFailure, Stepper
 from muscle_fenics.surface import Surface, load_surface
 

@@ -10,7 +10,6 @@ from conftest import SCENES
 from muscle_fenics.scene import load_scene
 from muscle_fenics.simulation import build
 
-
 FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
 
 
