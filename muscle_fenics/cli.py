@@ -68,6 +68,17 @@ def main(argv: list[str] | None = None) -> int:
                   f"material volume {raster.material_volume:.6g} m³ "
                   f"(surface {surface.volume:.6g} m³)")
             return 0
+        from muscle_fenics.scene import ModelKind
+
+        if scene.model.kind == ModelKind.WIRE:
+            from mpi4py import MPI
+
+            from muscle_fenics.wire import run_wire
+
+            summary = run_wire(scene, args.out, MPI.COMM_WORLD)
+            print(f"ok: wire model, peak force {summary['peak_tendon_force_N']:.6g} N; "
+                  f"results in {args.out}/")
+            return 0
         from muscle_fenics.simulation import build
 
         sim = build(scene)

@@ -107,14 +107,20 @@ class Embedding:
         self.xi = _pull_back(xc, points[self.owned], q1_shape)
         self.N, _ = q1_shape(self.xi)
         self.dofs = V.dofmap.list.array.reshape(-1, 8)[self.cells]
+        # J as a sparse (owned points × local nodes) matrix: J u and Jᵀ f are products
+        import scipy.sparse
+
+        n_nodes = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
+        rows = np.repeat(np.arange(len(self.owned)), 8)
+        self.J = scipy.sparse.csr_matrix((self.N.ravel(), (rows, self.dofs.ravel())),
+                                         shape=(len(self.owned), n_nodes))
+        self.JT = self.J.T.tocsr()
 
     def positions(self, u_local: np.ndarray) -> np.ndarray:
         """J u for the owned points: displacement of each point from the local dof array
         (blocked, owned + ghost) ``u_local``; shape (n_owned, 3)."""
-        ub = u_local.reshape(-1, 3)[self.dofs]  # (n, 8, 3)
-        return np.einsum("pn,pnd->pd", self.N, ub)
+        return self.J @ u_local.reshape(-1, 3)
 
     def add_forces(self, b_local: np.ndarray, forces: np.ndarray) -> None:
         """b += Jᵀ f for the owned points' forces (n_owned, 3), into the local array."""
-        contributions = self.N[:, :, None] * forces[:, None, :]  # (n, 8, 3)
-        np.add.at(b_local.reshape(-1, 3), self.dofs.ravel(), contributions.reshape(-1, 3))
+        b_local.reshape(-1, 3)[:] += self.JT @ forces

@@ -56,23 +56,44 @@ class EmbeddedLines:
         self.owned_mask = np.zeros(n, dtype=bool)
         self.owned_mask[self.emb.owned] = True
         self._jacobian_map = None
+        self._cache = None
         L0 = np.linalg.norm(self.points[self.segments[:, 1]] - self.points[self.segments[:, 0]],
                             axis=1)
         if np.any(L0 <= 0):
             raise ValueError(f"{what}: {int(np.sum(L0 <= 0))} segments have zero length")
         self.rest_length = L0
+        # incidence (points × segments): point forces = D @ (T ê), +1 at q, −1 at p
+        s = np.arange(len(self.segments))
+        self.incidence = scipy.sparse.csr_matrix(
+            (np.concatenate([np.ones(len(s)), -np.ones(len(s))]),
+             (np.concatenate([self.segments[:, 1], self.segments[:, 0]]),
+              np.concatenate([s, s]))),
+            shape=(n, len(s)),
+        )[self.emb.owned]
 
     # ------------------------------------------------------------------ kinematics
     def displacements(self, u_local: np.ndarray) -> np.ndarray:
         """J u for every point, (n, 3), on every rank."""
         from mpi4py import MPI
 
+        if self.comm.size == 1:
+            return self.emb.positions(u_local)
         out = np.zeros((len(self.points), 3))
         out[self.emb.owned] = self.emb.positions(u_local)
         return self.comm.allreduce(out, op=MPI.SUM)
 
     def evaluate(self, state: StepState, tension, with_tangent: bool):
-        """Segment tensions, directions and tangents at ``state``."""
+        """Segment tensions, directions and tangents at ``state`` (the last result is reused
+        while ``state.version`` is unchanged)."""
+        cached = self._cache
+        if state.version >= 0 and cached is not None and cached[0] == state.version and \
+                (cached[2][2] is not None or not with_tangent):
+            return cached[2]
+        result = self._evaluate(state, tension, with_tangent)
+        self._cache = (state.version, with_tangent, result)
+        return result
+
+    def _evaluate(self, state: StepState, tension, with_tangent: bool):
         x = self.points + self.displacements(state.u)
         xn = self.points + self.displacements(state.u_n) if state.dt is not None else x
         p, q = self.segments[:, 0], self.segments[:, 1]
@@ -83,11 +104,7 @@ class EmbeddedLines:
     def add_residual(self, b_local: np.ndarray, state: StepState, tension) -> np.ndarray:
         """b += Jᵀ r for the owned points; returns the segment tensions."""
         T, e, _ = self.evaluate(state, tension, with_tangent=False)
-        f = np.zeros((len(self.points), 3))
-        r = T[:, None] * e
-        np.add.at(f, self.segments[:, 1], r)
-        np.add.at(f, self.segments[:, 0], -r)
-        self.emb.add_forces(b_local, f[self.emb.owned])
+        self.emb.add_forces(b_local, self.incidence @ (T[:, None] * e))
         return T
 
     # ------------------------------------------------------------------ Jacobian

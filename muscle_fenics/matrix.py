@@ -10,6 +10,10 @@ summed over the tissues t (muscle belly, tendon), with φ_t the per-Gauss-point 
   and does not lock for K ≫ μ;
 - ``full``: at the 2×2×2 points (dx_v = dx₂, φ̄_t = φ_t), the plain penalty, which locks.
 
+Ψ_dev is evaluated only at Gauss points that hold material (a UFL conditional on φ_t > 0): an
+empty octant of a hex may invert under large deformation (J < 0 there), and J^{-2/3} would make
+0 · NaN = NaN of the whole residual (measured: the bipennate muscle at 35 % activation).
+
 Both agree exactly for homogeneous deformations. Residual and Jacobian come from
 ``ufl.derivative`` of Π.
 """
@@ -59,7 +63,8 @@ class Matrix:
             c = self.constants[t]
             psi_dev = deviatoric_energy(F, c["C10"], c["C01"], c["C20"], c["C02"], c["C11"])
             psi_vol = volumetric_energy(F, c["K"])
-            total += self.grid.phi[t] * psi_dev * dx2
+            phi = self.grid.phi[t]
+            total += ufl.conditional(ufl.gt(phi, 0.0), phi * psi_dev, 0.0) * dx2
             if self.volumetric == Volumetric.REDUCED:
                 total += self.grid.phi_cell[t] * psi_vol * dx1
             else:

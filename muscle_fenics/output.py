@@ -1,5 +1,9 @@
 """Outputs of a run: forces.csv (flushed every step), summary.json, fields.xdmf (+ .h5).
 
+``fibers.xdmf`` (when the scene has fibers): the fibers as a line mesh in the reference
+configuration with the displacement of each point and the tension of each segment (N) per
+output step (XDMF with inline XML data, written by meshio on rank 0).
+
 ``forces.csv`` columns: time_s, activation, tendon_force_N (x reaction at the insertion end,
 x max, positive in tension), origin_force_N (the same at x min), newton_iterations,
 ksp_iterations, dt_s. ``fields.xdmf``: displacement u (m, P1), the maximum principal
@@ -105,3 +109,34 @@ class FieldsWriter:
         if self.xdmf is not None:
             self.xdmf.close()
             self.xdmf = None
+
+
+class FiberWriter:
+    """fibers.xdmf: fiber polylines, point displacements and segment tensions over time."""
+
+    def __init__(self, path: Path, fibers, comm):
+        import meshio.xdmf
+
+        self.fibers = fibers
+        self.rank = comm.rank
+        self.writer = None
+        if self.rank == 0:
+            self.writer = meshio.xdmf.TimeSeriesWriter(str(path), data_format="XML")
+            self.writer.__enter__()
+            self.writer.write_points_cells(fibers.lines.points,
+                                           [("line", fibers.fibers.segments)])
+
+    def write(self, t: float, u_local: np.ndarray) -> None:
+        disp = self.fibers.lines.displacements(u_local)  # collective
+        if self.writer is None:
+            return
+        tension = self.fibers.last_tension
+        if not (np.all(np.isfinite(disp)) and np.all(np.isfinite(tension))):
+            raise ValueError(f"refusing to write non-finite fiber data at t = {t}")
+        self.writer.write_data(t, point_data={"displacement": disp},
+                               cell_data={"tension_N": [tension.copy()]})
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.__exit__(None, None, None)
+            self.writer = None

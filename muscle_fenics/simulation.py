@@ -23,7 +23,7 @@ from muscle_fenics.grid import Grid, Raster, rasterise
 from muscle_fenics.hill import HillLaw
 from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.matrix import Matrix
-from muscle_fenics.output import FieldsWriter, ForcesWriter, write_summary
+from muscle_fenics.output import FiberWriter, FieldsWriter, ForcesWriter, write_summary
 from muscle_fenics.scene import GeometryKind, Scene, Scheme, Tissue
 from muscle_fenics.stepper import Physics, SolverOptions, StepFailure, Stepper
 from muscle_fenics.surface import Surface, load_surface
@@ -162,7 +162,9 @@ class Simulation:
         return imap.size_global * 3
 
     def tendon_forces(self) -> dict[str, float]:
-        return self.boundary.end_forces(self.stepper.internal_force())
+        """Tendon forces of the last accepted step (N, positive in tension)."""
+        f = self.stepper.accepted_internal_force
+        return self.boundary.end_forces(self.stepper.internal_force() if f is None else f)
 
     def run(self, out: Path, progress: bool = True) -> dict:
         """Step from 0 to t_end, writing outputs as it goes; returns the summary."""
@@ -176,16 +178,19 @@ class Simulation:
         times = np.linspace(0.0, solver.t_end, n_target + 1)
         forces = ForcesWriter(out / "forces.csv", comm)
         fields = FieldsWriter(out / "fields.xdmf", self.grid, self.u)
+        fiber_out = FiberWriter(out / "fibers.xdmf", self.fibers, comm) if self.fibers else None
         summary = self._summary_base()
         peak, final, n_steps, status, message = 0.0, 0.0, 0, "ok", ""
         bar = _progress(n_target, progress and comm.rank == 0)
         t_start = time.perf_counter()
         try:
             fields.write(0.0)
+            if fiber_out:
+                fiber_out.write(0.0, self.u.x.array)
             for k in range(n_target):
                 reports = self.stepper.advance(float(times[k]), float(times[k + 1]))
                 for rep in reports:
-                    f = self.tendon_forces()
+                    f = self.boundary.end_forces(rep.internal_force)
                     final = f["insertion"]
                     peak = max(peak, abs(final))
                     forces.row({
@@ -198,6 +203,8 @@ class Simulation:
                 every = scene.output.fields_every
                 if every and ((k + 1) % every == 0 or k + 1 == n_target):
                     fields.write(float(times[k + 1]))
+                    if fiber_out:
+                        fiber_out.write(float(times[k + 1]), self.u.x.array)
                 if bar:
                     bar.update(1)
         except StepFailure as exc:
@@ -212,6 +219,8 @@ class Simulation:
                 bar.close()
             forces.close()
             fields.close()
+            if fiber_out:
+                fiber_out.close()
             summary.update(
                 n_steps=n_steps, wall_s=wall, steps_per_s=n_steps / wall if wall > 0 else 0.0,
                 newton_iterations=self.stepper.total_newton,
@@ -288,6 +297,14 @@ def build(scene: Scene, comm=None) -> Simulation:
         plan = plan_fibers(scene, morph)
         fiber_set = arch.make_fibers(plan.architecture, plan.n_fibers,
                                      scene.fibers.segments_per_fiber, morph)
+        outside = ~surface.inside(fiber_set.points)
+        if np.any(outside):
+            p = fiber_set.points[np.flatnonzero(outside)[0]]
+            raise SceneError(
+                "fibers.margin", scene.fibers.margin,
+                f"{int(outside.sum())} of {len(outside)} fiber points lie outside the muscle "
+                f"surface, e.g. at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m",
+            )
         fibers = Fibers(V, fiber_set, hill_law(scene), plan.F0, activation)
         vector_terms.append(fibers)
         models.append("fibers")

@@ -16,3 +16,5 @@ class StepState:
     u_n: np.ndarray
     dt: float | None
     t: float
+    version: int = -1
+    """Changes whenever u, u_n, dt or t change (-1: unknown): lets models reuse work."""

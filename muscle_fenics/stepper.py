@@ -98,13 +98,15 @@ class SolverOptions:
         return "lu"
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class StepReport:
     t: float
     dt: float
     newton_iterations: int
     ksp_iterations: int
     cutbacks: int
+    internal_force: np.ndarray
+    """f_int of the accepted state (local array), for reactions."""
 
 
 class Stepper:
@@ -168,6 +170,8 @@ class Stepper:
         self.snes.setFunction(self._F, self.b)
         self.snes.setJacobian(self._J, self.A, self.A)
         self.t_new = 0.0
+        self._version = 0
+        self.accepted_internal_force = None
         self.total_newton = 0
         self.total_ksp = 0
         self._residual_norms: list[float] = []
@@ -208,14 +212,18 @@ class Stepper:
     def _step_state(self) -> StepState:
         dynamic = self.options.scheme != Scheme.QUASISTATIC
         return StepState(self.physics.u.x.array, self.u_n.x.array,
-                         float(self.dt.value) if dynamic else None, self.t_new)
+                         float(self.dt.value) if dynamic else None, self.t_new, self._version)
 
     # -------------------------------------------------------------- PETSc callbacks
     def _set_state(self, x) -> None:
         u = self.physics.u
+        n = len(x.array)
+        if np.array_equal(u.x.array[:n], x.array):
+            return  # already there (SNES evaluates J at the x of the last F)
         x.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
         x.copy(u.vector)
         u.x.scatter_forward()
+        self._version += 1
 
     def _F(self, snes, x, b) -> None:
         self._set_state(x)
@@ -275,7 +283,8 @@ class Stepper:
     # -------------------------------------------------------------- stepping
     def internal_force(self) -> np.ndarray:
         """f_int(u) = ∂Π_int/∂u + internal vector terms at the current state (no loads, no
-        inertia, no BCs), as the local array (owned + ghosts, ghosts current)."""
+        inertia, no BCs), as the local array (owned + ghosts, ghosts current). After each
+        accepted step it is kept as ``accepted_internal_force`` (rates of that step)."""
         f = self.f_int
         with f.localForm() as fl:
             fl.set(0.0)
@@ -293,6 +302,7 @@ class Stepper:
     def _try(self, t: float, h: float) -> tuple[bool, str, int, int]:
         self.dt.value = h
         self.t_new = t
+        self._version += 1
         self.physics.update(t)
         # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
         self._residual_norms.clear()
@@ -344,11 +354,14 @@ class Stepper:
                 h *= 0.5
                 continue
             self._set_state(self.x)
+            # the internal force of the accepted state, with its rates (before u_n moves on)
+            self.accepted_internal_force = self.internal_force()
             u, u_n, v_n = self.physics.u, self.u_n, self.v_n
             v_n.x.array[:] = (u.x.array - u_n.x.array) / h  # ghosts of both are current
             u_n.x.array[:] = u.x.array
+            self._version += 1
             self.total_newton += its
             self.total_ksp += lin
             t += h
-            reports.append(StepReport(t, h, its, lin, cuts))
+            reports.append(StepReport(t, h, its, lin, cuts, self.accepted_internal_force))
         return reports

@@ -25,7 +25,7 @@ class _ConstantPointForce:
         self.emb = Embedding(V, np.array([point]))
         self.force = np.array([force])[: len(self.emb.owned)]
 
-    def add_residual(self, b_local):
+    def add_residual(self, b_local, state):
         self.emb.add_forces(b_local, -self.force)
 
 
