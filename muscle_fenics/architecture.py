@@ -10,8 +10,8 @@ through template control points P_i. The morph onto the muscle is one-to-one:
     x = x_a + u (x_b − x_a),   (y, z) = m · r(x) · D(v, w),
 
 with [x_a, x_b] the belly (between the tendons), r(x) the muscle's radius profile, m < 1 a
-margin that keeps fibers inside the surface, and D the Shirley–Chiu concentric map of the unit
-square onto the unit disk (area-preserving up to a constant, with a closed-form inverse).
+margin that keeps fibers inside the surface, and D Nowell's elliptical grid map of the unit
+square onto the unit disk (smooth, with a closed-form inverse: fibers have no kinks).
 Fibers are then resampled at equally spaced points along their physical length.
 
 Architectures (each also names its insertion aponeurosis in template space, whose morphed
@@ -67,33 +67,19 @@ def rational_bezier(control: np.ndarray, weights: np.ndarray, t: np.ndarray) -> 
 
 # ------------------------------------------------------------------ square ↔ disk
 def square_to_disk(v: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Shirley–Chiu concentric map [0,1]² → unit disk, (..., 2)."""
+    """Elliptical grid map [0,1]² → unit disk (Nowell), smooth and one-to-one:
+    with a = 2v − 1, b = 2w − 1: (a √(1 − b²/2), b √(1 − a²/2)). Returns (..., 2)."""
     a, b = 2 * np.asarray(v) - 1, 2 * np.asarray(w) - 1
-    r = np.where(np.abs(a) > np.abs(b), a, b)
-    safe_a = np.where(a == 0, 1e-300, a)
-    safe_b = np.where(b == 0, 1e-300, b)
-    phi = np.where(np.abs(a) > np.abs(b), np.pi / 4 * b / safe_a,
-                   np.pi / 2 - np.pi / 4 * a / safe_b)
-    phi = np.where((a == 0) & (b == 0), 0.0, phi)
-    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
+    return np.stack([a * np.sqrt(1 - b * b / 2), b * np.sqrt(1 - a * a / 2)], axis=-1)
 
 
 def disk_to_square(d: np.ndarray) -> np.ndarray:
     """Inverse of :func:`square_to_disk`, (..., 2) → (..., 2) in [0,1]²."""
     x, y = d[..., 0], d[..., 1]
-    r = np.hypot(x, y)
-    phi = np.arctan2(y, x)
-    phi = np.where(phi < -np.pi / 4, phi + 2 * np.pi, phi)
-    a = np.empty_like(r)
-    b = np.empty_like(r)
-    s1 = phi < np.pi / 4
-    s2 = (phi >= np.pi / 4) & (phi < 3 * np.pi / 4)
-    s3 = (phi >= 3 * np.pi / 4) & (phi < 5 * np.pi / 4)
-    s4 = phi >= 5 * np.pi / 4
-    a[s1], b[s1] = r[s1], phi[s1] * 4 / np.pi * r[s1]
-    b[s2], a[s2] = r[s2], -(phi[s2] - np.pi / 2) * 4 / np.pi * r[s2]
-    a[s3], b[s3] = -r[s3], -(phi[s3] - np.pi) * 4 / np.pi * r[s3]
-    b[s4], a[s4] = -r[s4], (phi[s4] - 3 * np.pi / 2) * 4 / np.pi * r[s4]
+    r2 = 2 * np.sqrt(2)
+    p, q = 2 + x * x - y * y, 2 - x * x + y * y
+    a = 0.5 * np.sqrt(np.maximum(p + r2 * x, 0)) - 0.5 * np.sqrt(np.maximum(p - r2 * x, 0))
+    b = 0.5 * np.sqrt(np.maximum(q + r2 * y, 0)) - 0.5 * np.sqrt(np.maximum(q - r2 * y, 0))
     return np.stack([(a + 1) / 2, (b + 1) / 2], axis=-1)
 
 

@@ -73,11 +73,24 @@ def _octant_samples(samples: int) -> np.ndarray:
     return corners[:, None, :] + sub[None, :, :]
 
 
-def _lattice(lo, hi, h) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int]]:
+def _lattice(lo, hi, h, x_planes=None) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int]]:
+    """Cubes of size h centred on the box [lo, hi]; with ``x_planes = (x_a, x_b)`` the x
+    spacing is instead (x_b − x_a)/n_b (n_b ≈ (x_b − x_a)/h cells) and x_a, x_b are node
+    planes, so that no hex straddles those planes (the tendon–belly junctions)."""
     extent = hi - lo
     n = np.maximum(1, np.ceil(extent / h - 1e-9).astype(int))
     origin = 0.5 * (lo + hi) - 0.5 * n * h
-    return origin, np.asarray(h, dtype=np.float64) * np.ones(3), tuple(int(k) for k in n)
+    spacing = np.full(3, float(h))
+    if x_planes is not None:
+        x_a, x_b = x_planes
+        n_b = max(1, int(round((x_b - x_a) / h)))
+        hx = (x_b - x_a) / n_b
+        n_lo = int(np.ceil((x_a - lo[0]) / hx - 1e-9))
+        n_hi = int(np.ceil((hi[0] - x_b) / hx - 1e-9))
+        origin[0] = x_a - n_lo * hx
+        spacing[0] = hx
+        n[0] = n_lo + n_b + n_hi
+    return origin, spacing, tuple(int(k) for k in n)
 
 
 def _crossed_cells(surface, origin, spacing, shape) -> np.ndarray:
@@ -135,35 +148,37 @@ def rasterise(
     cells: int | tuple[int, int, int],
     samples: int,
     tissue_of: typing.Callable[[np.ndarray], np.ndarray],
+    x_planes: tuple[float, float] | None = None,
 ) -> Raster:
     """Rasterise ``surface`` into hexes.
 
     ``cells``: target number of hexes, or (nx, ny, nz) to lay exactly that lattice on the
     bounding box. ``tissue_of(points)`` returns True where a material point is tendon.
+    ``x_planes``: two x positions that must be node planes (see :func:`_lattice`).
     """
     lo, hi = surface.bounds
     if isinstance(cells, tuple):
         spacing = (hi - lo) / np.asarray(cells, dtype=np.float64)
         origin, shape = lo.copy(), tuple(int(c) for c in cells)
     else:
-        h = _choose_spacing(surface, int(cells), lo, hi)
-        origin, spacing, shape = _lattice(lo, hi, h)
+        h = _choose_spacing(surface, int(cells), lo, hi, x_planes)
+        origin, spacing, shape = _lattice(lo, hi, h, x_planes)
     ijk, frac = _fractions(surface, tissue_of, origin, spacing, shape, samples)
     keep = frac.sum(axis=(1, 2)) > 0
     return Raster(origin, spacing, shape, ijk[keep], frac[keep])
 
 
-def _count_cells(surface, lo, hi, h) -> int:
-    origin, spacing, shape = _lattice(lo, hi, h)
+def _count_cells(surface, lo, hi, h, x_planes) -> int:
+    origin, spacing, shape = _lattice(lo, hi, h, x_planes)
     _, frac = _fractions(surface, lambda p: np.zeros(len(p), bool), origin, spacing, shape, 2)
     return int(np.count_nonzero(frac.sum(axis=(1, 2)) > 0))
 
 
-def _choose_spacing(surface, target, lo, hi) -> float:
-    """The cube size whose kept-hex count is closest to ``target`` (scan, then refine)."""
+def _choose_spacing(surface, target, lo, hi, x_planes=None) -> float:
+    """The cube size whose kept-hex count is closest to ``target`` (a scan)."""
     h0 = (surface.volume / target) ** (1.0 / 3.0)
     candidates = h0 * np.geomspace(0.6, 1.6, 28)
-    counts = np.array([_count_cells(surface, lo, hi, h) for h in candidates])
+    counts = np.array([_count_cells(surface, lo, hi, h, x_planes) for h in candidates])
     best = int(np.argmin(np.abs(counts - target) + 1e-6 * np.arange(len(counts))))
     return float(candidates[best])
 

@@ -19,6 +19,7 @@ import itertools
 import dolfinx
 import dolfinx.fem.petsc
 import ufl
+from mpi4py import MPI
 from petsc4py import PETSc
 
 _prefix_counter = itertools.count()
@@ -95,6 +96,8 @@ def ksp_failed_hard(reason: int) -> bool:
     return reason < 0 and reason != PETSc.KSP.ConvergedReason.DIVERGED_MAX_IT
 
 
+NORM_INFINITY = PETSc.NormType.NORM_INFINITY
+LOR = MPI.LOR
 ADD = PETSc.InsertMode.ADD
 INSERT = PETSc.InsertMode.INSERT
 REVERSE = PETSc.ScatterMode.REVERSE

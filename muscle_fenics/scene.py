@@ -200,6 +200,9 @@ class GridSection:
         _at_least(1),
     )
     volumetric: Volumetric = _key(Volumetric.REDUCED, "reduced (locking-free) | full")
+    align_tendons: bool = _key(
+        False, "make the tendon-belly junctions node planes (no hex holds both tissues)"
+    )
 
 
 @dataclass(frozen=True, slots=True)

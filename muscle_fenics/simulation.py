@@ -24,7 +24,7 @@ from muscle_fenics.hill import HillLaw
 from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.matrix import Matrix
 from muscle_fenics.output import FiberWriter, FieldsWriter, ForcesWriter, write_summary
-from muscle_fenics.scene import GeometryKind, Scene, Scheme, Tissue
+from muscle_fenics.scene import GeometryKind, Scene, SceneError, Scheme, Tissue
 from muscle_fenics.stepper import Physics, SolverOptions, StepFailure, Stepper
 from muscle_fenics.surface import Surface, load_surface
 
@@ -60,9 +60,15 @@ def tissue_classifier(scene: Scene, surface: Surface):
 
 
 def make_raster(scene: Scene, surface: Surface) -> Raster:
-    return rasterise(
-        surface, scene.grid.cells, scene.grid.samples, tissue_classifier(scene, surface)
-    )
+    """The scene's grid; with ``grid.align_tendons`` (muscle and surface geometries with
+    tendons) the tendon–belly junctions are node planes of the lattice."""
+    planes = None
+    g = scene.geometry
+    if scene.grid.align_tendons and g.kind != GeometryKind.BOX and g.tendon_length > 0:
+        lo, hi = surface.bounds
+        planes = (lo[0] + g.tendon_length, hi[0] - g.tendon_length)
+    return rasterise(surface, scene.grid.cells, scene.grid.samples,
+                     tissue_classifier(scene, surface), planes)
 
 
 def make_morph(scene: Scene, surface: Surface) -> arch.Morph:

@@ -161,6 +161,7 @@ class Stepper:
                 term.set_dirichlet_mask(constrained)
         self.b = self.R.create_vector()
         self.x = u.vector.copy()
+        self._bc_check = u.vector.copy()
         self.f_int = self.f_int_form.create_vector()
         one = options.scheme == Scheme.LINEARIZED
         self.snes = mp.make_snes(
@@ -236,12 +237,22 @@ class Stepper:
             with b.localForm() as bl:
                 for term in terms:
                     term.add_residual(bl.array, state)
-        self.Jf.apply_lifting(b, self.physics.bcs, x, -1.0)
+        if self._bcs_violated(x):
+            self.Jf.apply_lifting(b, self.physics.bcs, x, -1.0)
         b.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
         if self.mass is not None:
             self._add_lumped_inertia(b)
         dolfinx.fem.petsc.set_bc(b, self.physics.bcs, x, -1.0)
         self._residual_norms.append(b.norm())
+
+    def _bcs_violated(self, x) -> bool:
+        """Whether x differs from the prescribed values on some Dirichlet dof (only then does
+        the lifting term −J(g − x) contribute; it costs a matrix assembly)."""
+        z = self._bc_check
+        with z.localForm() as zl:
+            zl.set(0.0)
+        dolfinx.fem.petsc.set_bc(z, self.physics.bcs, x, -1.0)
+        return self.comm.allreduce(z.norm(mp.NORM_INFINITY) > 0.0, op=mp.LOR)
 
     def _add_lumped_inertia(self, b) -> None:
         """b += M (u − u_n − h v_n)/h² + α M (u − u_n)/h on the owned entries."""

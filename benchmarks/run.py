@@ -1,0 +1,86 @@
+"""Step-rate benchmark of the embedded model (issue 3 §8): bipennate, 150 fibers × 20 segments,
+≈18 hexes, tendon springs, both tendon ends fixed, constant activation 0.2, fields off.
+
+    python benchmarks/run.py --out benchmarks/results [--repeats 3] [--steps 200]
+
+For each case the scene is built once (compilation and set-up excluded), then stepped
+``--steps`` times per repeat from the rest state; the median steps/s over the repeats is
+reported, with the bare matrix (no fibers, no springs) measured in the same run for the ratio.
+Writes DIR/bench.json and DIR/bench.md. One MPI rank.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+import tomllib
+from pathlib import Path
+
+from muscle_fenics.scene import apply_overrides, scene_from_dict
+from muscle_fenics.simulation import build
+
+SCENE = Path(__file__).resolve().parents[1] / "demos" / "scenes" / "bipennate.toml"
+
+CASES = [  # (name, overrides, keep the fibers and springs)
+    ("bipennate 150×20, linearized", ["solver.scheme=linearized"], True),
+    ("bipennate 150×20, newton", ["solver.scheme=newton"], True),
+    ("bare matrix, linearized", ["solver.scheme=linearized"], False),
+    ("bare matrix, newton", ["solver.scheme=newton"], False),
+]
+
+
+def measure(overrides, with_fibers, steps, repeats):
+    base = ["activation.constant=0.2", "output.fields_every=0", "solver.dt=0.005",
+            f"solver.t_end={steps * 0.005}"]
+    data = apply_overrides(tomllib.loads(SCENE.read_text()), base + overrides)
+    if not with_fibers:
+        data.pop("fibers")
+        data.pop("tendon_springs")
+    scene = scene_from_dict(data, SCENE)
+    rates, info = [], {}
+    for _ in range(repeats):
+        sim = build(scene)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            sim.stepper.advance(k * 0.005, (k + 1) * 0.005)
+            sim.tendon_forces()
+        rates.append(steps / (time.perf_counter() - t0))
+        info = {"n_cells": sim.grid.raster.n_cells, "n_dofs": sim.n_dofs,
+                "n_segments": len(sim.fibers.fibers.segments) if sim.fibers else 0,
+                "newton_per_step": sim.stepper.total_newton / steps}
+    return statistics.median(rates), rates, info
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=200)
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name, overrides, with_fibers in CASES:
+        median, rates, info = measure(overrides, with_fibers, args.steps, args.repeats)
+        rows.append({"case": name, "steps_per_s": median, "repeats": rates, **info})
+        print(f"{name:32s} {median:7.1f} steps/s  {info}", flush=True)
+    bare = {"linearized": rows[2]["steps_per_s"], "newton": rows[3]["steps_per_s"]}
+    for r in rows:
+        r["cost_vs_bare_matrix"] = bare[r["case"].split(", ")[1]] / r["steps_per_s"]
+    meta = {"machine": platform.processor() or platform.machine(), "python":
+            platform.python_version(), "date": time.strftime("%Y-%m-%d"), "ranks": 1}
+    (args.out / "bench.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    lines = ["| case | hexes | segments | steps/s (median) | Newton its/step | × bare matrix |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['n_cells']} | {r['n_segments']} | "
+                     f"{r['steps_per_s']:.0f} | {r['newton_per_step']:.2f} | "
+                     f"{r['cost_vs_bare_matrix']:.1f} |")
+    (args.out / "bench.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,141 @@
+"""Embedded fibers: architectures, fiber counts, force transmission, bad inputs, MPI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from conftest import SCENES, cli_command, cli_env
+
+from muscle_fenics.architecture import (
+    Architecture,
+    disk_to_square,
+    make_fibers,
+    rational_bezier,
+    square_to_disk,
+    sunflower,
+)
+from muscle_fenics.cli import main
+from muscle_fenics.scene import SceneError, load_scene, scene_from_dict
+from muscle_fenics.simulation import build, make_morph, make_surface, plan_fibers
+
+
+def test_square_disk_map_round_trip():
+    d = sunflower(400)
+    sq = disk_to_square(d)
+    assert np.all((sq >= 0) & (sq <= 1))
+    assert np.allclose(square_to_disk(sq[:, 0], sq[:, 1]), d, atol=1e-12)
+
+
+def test_rational_bezier_endpoints_and_conic():
+    """Endpoints interpolate; weights (1, cos θ, 1) with a corner control point trace a circle."""
+    theta = np.pi / 3
+    c = np.array([[[1.0, 0, 0], [1.0, np.tan(theta / 2), 0],
+                   [np.cos(theta), np.sin(theta), 0]]])
+    w = np.array([[1.0, np.cos(theta / 2), 1.0]])
+    pts = rational_bezier(c, w, np.linspace(0, 1, 50))[0]
+    assert np.allclose(pts[0], c[0, 0]) and np.allclose(pts[-1], c[0, 2])
+    assert np.allclose(np.linalg.norm(pts[:, :2], axis=1), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("arch", list(Architecture))
+def test_fibers_lie_in_the_muscle_with_equal_segments(arch):
+    scene = scene_from_dict({"fibers": {"architecture": arch.value}})
+    surface = make_surface(scene)
+    morph = make_morph(scene, surface)
+    fs = make_fibers(arch, 40, 20, morph)
+    assert fs.n_fibers == 40 and len(fs.segments) == 40 * 20
+    assert np.all(surface.inside(fs.points))
+    L = np.linalg.norm(fs.points[fs.segments[:, 1]] - fs.points[fs.segments[:, 0]], axis=1)
+    L = L.reshape(40, 20)
+    assert np.allclose(L, L[:, :1], rtol=2e-3)  # equally spaced along each fiber
+
+
+def test_fiber_counts_follow_the_paper_density():
+    """Bipennate fixed at 150 fibers / 1000 N; the others from their insertion areas at the
+    same density (paper: 24 / 150 / 188 fibers, 160 / 1000 / 1254 N)."""
+    plans = {}
+    for arch in Architecture:
+        scene = scene_from_dict({"fibers": {"architecture": arch.value}})
+        plans[arch] = plan_fibers(scene, make_morph(scene, make_surface(scene)))
+    bip = plans[Architecture.BIPENNATE]
+    assert bip.n_fibers == 150 and bip.F0 == pytest.approx(1000.0)
+    for p in plans.values():
+        density = p.n_fibers / p.insertion_area
+        assert density == pytest.approx(150 / bip.insertion_area, rel=0.03)
+        assert p.F0 == pytest.approx(1000.0 * p.n_fibers / 150)
+
+
+@pytest.mark.parametrize("tendon_scale, lo, hi", [(10.0, 0.995, 1.005), (1.0, 0.7, 0.9)])
+def test_parallel_fibers_and_the_wire(tendon_scale, lo, hi):
+    """The paper: parallel multi-fiber force equals the wire's (a·F0). That holds when nothing
+    lets the fibers shorten: with a tendon matrix 10× stiffer than the paper's, on a grid whose
+    node planes sit at the tendon–belly junctions (so no hex mixes tendon and belly), the 25
+    fibers stay at λ ≈ 1 and the tendon force is a·F0 within 0.5 % (measured 0.2 %; 3.6 %
+    lower on the default grid, where the junction hexes smear the tendon's stiffness). With the
+    paper's tendon the tendons stretch, the fibers shorten onto the ascending limb and the force
+    is lower (measured 18 % at a = 0.5): tendon compliance is the difference."""
+    t = {"C10": 3e5 * tendon_scale, "C01": 8e5 * tendon_scale, "C20": 8e6,
+         "K": 2e9 * tendon_scale}
+    scene = load_scene(SCENES / "parallel.toml", [
+        "solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.3",
+        "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "tendon_springs.enabled=false",
+        "fibers.segments_per_fiber=10", "grid.align_tendons=true",
+        "materials.tendon={" + ", ".join(f"{k}={v}" for k, v in t.items()) + "}",
+    ])
+    sim = build(scene)
+    for k in range(60):
+        sim.stepper.advance(k * 0.005, (k + 1) * 0.005)
+    ratio = sim.tendon_forces()["insertion"] / (0.5 * sim.plan.F0)
+    assert lo < ratio < hi, ratio
+
+
+@pytest.mark.skip_in_parallel
+@pytest.mark.parametrize("override, key", [
+    ("fibers.segments_per_fiber=0", "fibers.segments_per_fiber = 0"),
+    ("fibers.max_isometric_force=-5.0", "fibers.max_isometric_force = -5.0"),
+    ("fibers.architecture='fusiform'", "fibers.architecture = 'fusiform'"),
+    ("fibers.margin=1.5", "fibers.margin = 1.5"),
+])
+def test_bad_fiber_inputs(tmp_path, capsys, override, key):
+    status = main(["run", str(SCENES / "parallel.toml"), "--out", str(tmp_path), "--quiet",
+                   "--set", override])
+    assert status == 2
+    err = capsys.readouterr().err
+    assert key in err and "Traceback" not in err
+
+
+def test_fibers_outside_the_surface_are_an_error():
+    """A hexagonal muscle (6 vertices around) with fibers filling the full circle radius."""
+    scene = load_scene(SCENES / "parallel.toml", ["geometry.n_around=6", "fibers.margin=1.0",
+                                                   "fibers.n_fibers=200"])
+    with pytest.raises(SceneError, match="fiber points lie outside the muscle surface"):
+        build(scene)
+
+
+def test_wire_needs_an_architecture():
+    with pytest.raises(SceneError, match="model.kind"):
+        scene_from_dict({"model": {"kind": "wire"}})
+
+
+@pytest.mark.skip_in_parallel
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+def test_fibers_on_two_ranks_give_the_serial_forces(tmp_path):
+    args = ["run", str(SCENES / "bipennate.toml"), "--quiet", "--set", "solver.t_end=0.05",
+            "--set", "activation.constant=0.3", "--set", "fibers.segments_per_fiber=6"]
+    serial = subprocess.run(cli_command(*args, "--out", str(tmp_path / "s")), env=cli_env(),
+                            capture_output=True, text=True)
+    assert serial.returncode == 0, serial.stderr
+    par = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2",
+                          *cli_command(*args, "--out", str(tmp_path / "p"))],
+                         env=cli_env(), capture_output=True, text=True)
+    assert par.returncode == 0, par.stderr
+    s = np.loadtxt(tmp_path / "s" / "forces.csv", delimiter=",", skiprows=1)
+    p = np.loadtxt(tmp_path / "p" / "forces.csv", delimiter=",", skiprows=1)
+    assert s.shape == p.shape
+    assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-8, atol=1e-9 * np.abs(s[:, 2]).max())
+    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
+    assert summary["n_fibers"] == 150 and "fibers" in summary["models"]
