@@ -5,7 +5,8 @@
 
 For each case the scene is built once (compilation and set-up excluded), then stepped
 ``--steps`` times per repeat from the rest state; the median steps/s over the repeats is
-reported, with the bare matrix (no fibers, no springs) measured in the same run for the ratio.
+reported, with the bare matrix (the same grid without fibers and springs, pulled instead by the
+demo's transverse point load so that it deforms) measured in the same run for the ratio.
 Writes DIR/bench.json and DIR/bench.md. One MPI rank.
 """
 
@@ -22,7 +23,7 @@ from pathlib import Path
 from muscle_fenics.scene import apply_overrides, scene_from_dict
 from muscle_fenics.simulation import build
 
-SCENE = Path(__file__).resolve().parents[1] / "demos" / "scenes" / "bipennate.toml"
+SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
 
 CASES = [  # (name, overrides, keep the fibers and springs)
     ("bipennate 150×20, linearized", ["solver.scheme=linearized"], True),
@@ -34,12 +35,10 @@ CASES = [  # (name, overrides, keep the fibers and springs)
 
 def measure(overrides, with_fibers, steps, repeats):
     base = ["activation.constant=0.2", "output.fields_every=0", "solver.dt=0.005",
-            f"solver.t_end={steps * 0.005}"]
-    data = apply_overrides(tomllib.loads(SCENE.read_text()), base + overrides)
-    if not with_fibers:
-        data.pop("fibers")
-        data.pop("tendon_springs")
-    scene = scene_from_dict(data, SCENE)
+            f"solver.t_end={steps * 0.005}", "boundary.ramp_time=0.1"]
+    path = SCENES / ("bipennate.toml" if with_fibers else "muscle.toml")
+    data = apply_overrides(tomllib.loads(path.read_text()), base + overrides)
+    scene = scene_from_dict(data, path)
     rates, info = [], {}
     for _ in range(repeats):
         sim = build(scene)

@@ -12,8 +12,9 @@ Per residual evaluation:
 Jacobian: the segment tangents K (3×3, see :mod:`muscle_fenics.segments`) go up as JᵀKJ: block
 (i, j) of node pair (i ∈ hex(a), j ∈ hex(b)) receives ± N_a,i N_b,j K for point pair (a, b).
 The map from segment tangents to node-pair blocks is a sparse matrix built once, so a Jacobian
-update is one sparse product and one ``setValuesBlockedIJV`` call with global indices. Rows of
-points owned elsewhere are never written; rows and columns of Dirichlet dofs are masked out
+update is one sparse product and one ``setValuesBlockedIJV`` call with global indices. Each
+segment is written by the rank that owns its first point; rows and columns of Dirichlet dofs
+are masked out
 (they keep DOLFINx's identity rows). The node pairs extend the FEM sparsity pattern once
 (serially, all of them; under MPI those whose column is not on the rank are allocated by PETSc
 at the first assembly).
@@ -116,23 +117,32 @@ class EmbeddedLines:
     def _map(self):
         if self._jacobian_map is not None:
             return self._jacobian_map
+        # Segment s couples the nodes of hex(p) and hex(q) through g = N_q − N_p (K_pp = K_qq =
+        # K, K_pq = K_qp = −K): its node-level tangent is (g gᵀ) ⊗ K. Nodes shared by both hexes
+        # are merged first, so a segment inside one hex touches 8 × 8 node pairs, not 4 × 64.
+        # The rank owning the segment's first point writes all of it.
         p, q = self.segments[:, 0], self.segments[:, 1]
-        s = np.arange(len(self.segments))
-        # blocks (a, b, sign) of every segment: (p,p,+), (p,q,-), (q,p,-), (q,q,+)
-        a = np.concatenate([p, p, q, q])
-        b = np.concatenate([p, q, p, q])
-        sign = np.concatenate([np.ones_like(s), -np.ones_like(s), -np.ones_like(s),
-                               np.ones_like(s)]).astype(np.float64)
-        seg = np.concatenate([s, s, s, s])
-        keep = self.owned_mask[a]
-        a, b, sign, seg = a[keep], b[keep], sign[keep], seg[keep]
-        # node level: 8 × 8 per point pair
-        rows = self.point_dofs[a][:, :, None].repeat(8, axis=2).reshape(-1)
-        cols = self.point_dofs[b][:, None, :].repeat(8, axis=1).reshape(-1)
-        w = (sign[:, None, None] * self.point_shape[a][:, :, None]
-             * self.point_shape[b][:, None, :]).reshape(-1)
-        seg = np.repeat(seg, 64)
+        mine = np.flatnonzero(self.owned_mask[p])
         n_nodes = self.V.dofmap.index_map.size_global
+        nodes = np.concatenate([self.point_dofs[p[mine]], self.point_dofs[q[mine]]], axis=1)
+        g = np.concatenate([-self.point_shape[p[mine]], self.point_shape[q[mine]]], axis=1)
+        seg_of = np.repeat(mine, 16)
+        pair_key, inv = np.unique(seg_of * n_nodes + nodes.ravel(), return_inverse=True)
+        g_merged = np.bincount(inv.reshape(-1), weights=g.ravel(), minlength=len(pair_key))
+        seg_m, node_m = pair_key // n_nodes, pair_key % n_nodes
+        counts = np.bincount(np.searchsorted(mine, seg_m), minlength=len(mine))
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        rows_l, cols_l, w_l, seg_l = [], [], [], []
+        for k in np.unique(counts):
+            group = np.flatnonzero(counts == k)
+            idx = starts[group][:, None] + np.arange(k)[None, :]  # (m, k)
+            nd, gw = node_m[idx], g_merged[idx]
+            rows_l.append(np.repeat(nd, k, axis=1).reshape(-1))
+            cols_l.append(np.tile(nd, (1, k)).reshape(-1))
+            w_l.append((gw[:, :, None] * gw[:, None, :]).reshape(-1))
+            seg_l.append(np.repeat(mine[group], k * k))
+        rows, cols = np.concatenate(rows_l), np.concatenate(cols_l)
+        w, seg = np.concatenate(w_l), np.concatenate(seg_l)
         key = rows * n_nodes + cols
         unique, inverse = np.unique(key, return_inverse=True)
         S = scipy.sparse.csr_matrix((w, (inverse.reshape(-1), seg)),

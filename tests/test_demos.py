@@ -16,3 +16,15 @@ def test_foundation_checks_demo():
     assert proc.returncode == 0, proc.stderr
     assert "| muscle | 1.3 |" in proc.stdout
     assert "worst stretch error" in proc.stdout
+
+
+@pytest.mark.skip_in_parallel
+def test_fig3_demo_quick(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "fig3_architectures.py"),
+                           "--quick", "--out", str(tmp_path)], capture_output=True, text=True,
+                          env=cli_env())
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    header = (tmp_path / "fig3.csv").read_text().splitlines()[0]
+    for arch in ("parallel", "pennate", "bipennate"):
+        assert f"{arch}_wire_N" in header and f"{arch}_coarse_N" in header
+    assert (tmp_path / "fig3.png").stat().st_size > 10_000
