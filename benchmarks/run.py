@@ -27,6 +27,8 @@ SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
 
 CASES = [  # (name, overrides, keep the fibers and springs)
     ("bipennate 150×20, linearized", ["solver.scheme=linearized"], True),
+    ("bipennate 150×20, linearized, no safeguard",
+     ["solver.scheme=linearized", "solver.max_residual_growth=0"], True),
     ("bipennate 150×20, newton", ["solver.scheme=newton"], True),
     ("bare matrix, linearized", ["solver.scheme=linearized"], False),
     ("bare matrix, newton", ["solver.scheme=newton"], False),
@@ -65,7 +67,7 @@ def main():
         median, rates, info = measure(overrides, with_fibers, args.steps, args.repeats)
         rows.append({"case": name, "steps_per_s": median, "repeats": rates, **info})
         print(f"{name:32s} {median:7.1f} steps/s  {info}", flush=True)
-    bare = {"linearized": rows[2]["steps_per_s"], "newton": rows[3]["steps_per_s"]}
+    bare = {"linearized": rows[3]["steps_per_s"], "newton": rows[4]["steps_per_s"]}
     for r in rows:
         r["cost_vs_bare_matrix"] = bare[r["case"].split(", ")[1]] / r["steps_per_s"]
     meta = {"machine": platform.processor() or platform.machine(), "python":

@@ -58,6 +58,7 @@ class EmbeddedLines:
         self.owned_mask[self.emb.owned] = True
         self._jacobian_map = None
         self._cache = None
+        self._previous = None
         L0 = np.linalg.norm(self.points[self.segments[:, 1]] - self.points[self.segments[:, 0]],
                             axis=1)
         if np.any(L0 <= 0):
@@ -96,15 +97,22 @@ class EmbeddedLines:
 
     def _evaluate(self, state: StepState, tension, with_tangent: bool):
         x = self.points + self.displacements(state.u)
-        xn = self.points + self.displacements(state.u_n) if state.dt is not None else x
+        if state.dt is None:
+            xn = x
+        else:  # u_n is fixed while (t, Δt) is: one step attempt
+            key = (state.t, state.dt)
+            if self._previous is None or self._previous[0] != key:
+                self._previous = (key, self.points + self.displacements(state.u_n))
+            xn = self._previous[1]
         p, q = self.segments[:, 0], self.segments[:, 1]
         return segment_forces(x[p], x[q], xn[p], xn[q], self.rest_length, state.dt, tension,
                               with_tangent)
 
     # ------------------------------------------------------------------ residual
     def add_residual(self, b_local: np.ndarray, state: StepState, tension) -> np.ndarray:
-        """b += Jᵀ r for the owned points; returns the segment tensions."""
-        T, e, _ = self.evaluate(state, tension, with_tangent=False)
+        """b += Jᵀ r for the owned points; returns the segment tensions. The tangent is
+        computed on the way (SNES asks for the Jacobian at the same state next)."""
+        T, e, _ = self.evaluate(state, tension, with_tangent=True)
         self.emb.add_forces(b_local, self.incidence @ (T[:, None] * e))
         return T
 

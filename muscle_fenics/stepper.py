@@ -332,16 +332,17 @@ class Stepper:
             kr = ksp.getConvergedReason()
             if mp.ksp_failed_hard(kr):
                 return False, f"MINRES failed ({mp.ksp_reason_name(kr)})", its, lin_its
-            # safeguard: the one Newton step must not increase the residual
-            before = self._residual_norms[0]
-            self._F(self.snes, self.x, self.b)
-            after = self._residual_norms[-1]
-            if not np.isfinite(after):
-                return False, "the residual became NaN/inf", its, lin_its
-            if after > self.options.max_residual_growth * before and \
-                    after > self.options.newton_atol:
-                return False, (f"the linearized step increased the residual "
-                               f"({before:.3g} -> {after:.3g} N)"), its, lin_its
+            # safeguard: the one Newton step must not multiply the residual (0: off)
+            growth = self.options.max_residual_growth
+            if growth > 0:
+                before = self._residual_norms[0]
+                self._F(self.snes, self.x, self.b)
+                after = self._residual_norms[-1]
+                if not np.isfinite(after):
+                    return False, "the residual became NaN/inf", its, lin_its
+                if after > growth * before and after > self.options.newton_atol:
+                    return False, (f"the linearized step increased the residual "
+                                   f"({before:.3g} -> {after:.3g} N)"), its, lin_its
             return True, "", max(its, 1), lin_its
         if reason <= 0:
             return False, f"Newton did not converge ({mp.snes_reason_name(reason)})", its, lin_its
