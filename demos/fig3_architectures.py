@@ -8,7 +8,8 @@
 # `fig3.png` into `--out` (default `results/fig3`), and prints the peak forces.
 #
 # Run: `python demos/fig3_architectures.py [--out DIR] [--quick]` (`--quick`: coarse grid and a
-# shortened burst only, for the test suite).
+# shortened burst only, for the test suite). The fine grid runs use `newton` with Δt = 10 ms:
+# with the scenes' `linearized` the 640-hex runs are cut back to failure near a ≈ 0.4.
 
 # %%
 import argparse
@@ -47,9 +48,9 @@ def run_all(out: Path, grids, overrides):
         wire_dir = out / f"{arch}_wire"
         summaries[f"{arch}_wire"] = run_wire(scene, wire_dir, comm)
         curves[f"{arch}_wire"] = read_forces(wire_dir / "forces.csv")
-        for name, cells in grids:
-            sim = build(load_scene(SCENES / f"{arch}.toml",
-                                   overrides + ["output.fields_every=0", f"grid.cells={cells}"]))
+        for name, cells, extra in grids:
+            sim = build(load_scene(SCENES / f"{arch}.toml", overrides + extra + [
+                "output.fields_every=0", f"grid.cells={cells}"]))
             run_dir = out / f"{arch}_{name}"
             summaries[f"{arch}_{name}"] = sim.run(run_dir, progress=False)
             curves[f"{arch}_{name}"] = read_forces(run_dir / "forces.csv")
@@ -109,10 +110,11 @@ if __name__ == "__main__":
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.quick:
-        grids = [("coarse", 18)]
+        grids = [("coarse", 18, [])]
         overrides = ["solver.t_end=0.2", "fibers.segments_per_fiber=8"]
     else:
-        grids = [("coarse", 18), ("fine", 608)]
+        grids = [("coarse", 18, []),
+                 ("fine", 608, ["solver.scheme=newton", "solver.dt=0.01"])]
         overrides = []
     curves, summaries = run_all(args.out, grids, overrides)
     write_outputs(args.out, curves, summaries)
