@@ -1,5 +1,5 @@
 # muscle_fenics — two commands do everything on a fresh Debian bookworm machine:
-#   make demo   run the shipped muscle scene (results/demo/)
+#   make demo   run the shipped default scene, parallel fibers (results/demo/)
 #   make test   install what is missing, lint, run the tests serially and on 2 MPI ranks
 #
 # The FEniCSx stack comes from Debian (DOLFINx 0.5.2, PETSc 3.18, numpy 1.24) and lives in the
@@ -39,8 +39,8 @@ $(STAMP): pyproject.toml Makefile
 	@touch $(STAMP)
 
 demo: setup
-	@$(VENV)/bin/muscle-fenics run demos/scenes/muscle.toml --out $(DEMO_OUT)
-	@echo "== demo results: $(DEMO_OUT)/forces.csv, $(DEMO_OUT)/summary.json, $(DEMO_OUT)/fields.xdmf"
+	@$(VENV)/bin/muscle-fenics run demos/scenes/parallel.toml --out $(DEMO_OUT)
+	@echo "== demo results: $(DEMO_OUT)/forces.csv, summary.json, fields.xdmf, fibers.xdmf"
 
 lint: setup
 	@$(VENV)/bin/ruff check .

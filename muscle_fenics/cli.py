@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = sim.run(args.out, progress=not args.quiet)
     if sim.grid.comm.rank == 0 and not args.quiet:
         print(f"{summary['status']}: {summary['n_steps']} steps in {summary['wall_s']:.2f} s "
-              f"({summary['steps_per_s']:.1f} steps/s), final tendon force "
+              f"({summary['steps_per_s']:.1f} steps/s), tendon force peak "
+              f"{summary['peak_tendon_force_N']:.6g} N, final "
               f"{summary['final_tendon_force_N']:.6g} N; results in {args.out}/")
     if summary["status"] != "ok":
         print(f"muscle-fenics: run failed: {summary['message']}", file=sys.stderr)
