@@ -22,28 +22,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from analytic import uniaxial
+from boxes import box_scene as box
+from boxes import solve
 
 from muscle_fenics.materials import MUSCLE, TENDON
-from muscle_fenics.scene import scene_from_dict
-from muscle_fenics.simulation import build
-
-
-def box(tissue, stretch, cells, kind, volumetric, steps=4):
-    return scene_from_dict({
-        "geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
-        "grid": {"cells": list(cells), "volumetric": volumetric},
-        "materials": {"matrix": tissue},
-        "boundary": {"kind": kind, "stretch": stretch},
-        "solver": {"scheme": "quasistatic", "dt": 1.0 / steps, "t_end": 1.0},
-    })
 
 
 def reaction(scene):
-    sim = build(scene)
-    dt = scene.solver.dt
-    for k in range(round(1.0 / dt)):
-        sim.stepper.advance(k * dt, (k + 1) * dt)
-    return sim.tendon_forces()["insertion"]
+    return solve(scene).tendon_forces()["insertion"]
 
 
 # %% [markdown]

@@ -9,32 +9,12 @@ import pytest
 import ufl
 from analytic import energy as analytic_energy
 from analytic import uniaxial
+from boxes import box_scene, solve
 
 from muscle_fenics.forms.mooney_rivlin import deviatoric_energy, volumetric_energy
 from muscle_fenics.materials import MUSCLE, TENDON
-from muscle_fenics.scene import scene_from_dict
-from muscle_fenics.simulation import build
 
 LAWS = {"muscle": MUSCLE, "tendon": TENDON}
-
-
-def box_scene(tissue="muscle", stretch=1.2, cells=(3, 1, 1), kind="roller",
-              volumetric="reduced", steps=4):
-    return scene_from_dict({
-        "geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
-        "grid": {"cells": list(cells), "volumetric": volumetric},
-        "materials": {"matrix": tissue},
-        "boundary": {"kind": kind, "stretch": stretch},
-        "solver": {"scheme": "quasistatic", "dt": 1.0 / steps, "t_end": 1.0},
-    })
-
-
-def solve(scene):
-    sim = build(scene)
-    n = round(scene.solver.t_end / scene.solver.dt)
-    for k in range(n):
-        sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt)
-    return sim
 
 
 def test_ufl_energy_matches_an_independent_formula(comm):

@@ -1,0 +1,27 @@
+"""The verification box (3 × 1 × 1 cm) shared by the matrix tests and demos/foundation_checks."""
+
+from __future__ import annotations
+
+from muscle_fenics.scene import scene_from_dict
+from muscle_fenics.simulation import build
+
+
+def box_scene(tissue="muscle", stretch=1.2, cells=(3, 1, 1), kind="roller",
+              volumetric="reduced", steps=4):
+    """Quasi-static stretch of the box in ``steps`` load steps."""
+    return scene_from_dict({
+        "geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
+        "grid": {"cells": list(cells), "volumetric": volumetric},
+        "materials": {"matrix": tissue},
+        "boundary": {"kind": kind, "stretch": stretch},
+        "solver": {"scheme": "quasistatic", "dt": 1.0 / steps, "t_end": 1.0},
+    })
+
+
+def solve(scene):
+    """Build the scene and step it to t_end; returns the Simulation."""
+    sim = build(scene)
+    n = round(scene.solver.t_end / scene.solver.dt)
+    for k in range(n):
+        sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt)
+    return sim
