@@ -8,8 +8,9 @@
 # `fig3.png` into `--out` (default `results/fig3`), and prints the peak forces.
 #
 # Run: `python demos/fig3_architectures.py [--out DIR] [--quick]` (`--quick`: coarse grid and a
-# shortened burst only, for the test suite). The fine grid runs use `newton` with Δt = 10 ms:
-# with the scenes' `linearized` the 640-hex runs are cut back to failure near a ≈ 0.4.
+# shortened burst only, for the test suite). Both grids run `newton` with Δt = 10 ms, so that
+# they differ by resolution only: with the scenes' `linearized` the 640-hex runs are cut back to
+# failure near a ≈ 0.4, and on the coarse grid `linearized` lags `newton` by ≈10 %.
 
 # %%
 import argparse
@@ -113,9 +114,8 @@ if __name__ == "__main__":
         grids = [("coarse", 18, [])]
         overrides = ["solver.t_end=0.2", "fibers.segments_per_fiber=8"]
     else:
-        grids = [("coarse", 18, []),
-                 ("fine", 608, ["solver.scheme=newton", "solver.dt=0.01"])]
-        overrides = []
+        grids = [("coarse", 18, []), ("fine", 608, [])]
+        overrides = ["solver.scheme=newton", "solver.dt=0.01"]
     curves, summaries = run_all(args.out, grids, overrides)
     write_outputs(args.out, curves, summaries)
     failed = [n for n, s in summaries.items() if s["status"] != "ok"]
