@@ -76,8 +76,9 @@ def main(argv: list[str] | None = None) -> int:
             from muscle_fenics.wire import run_wire
 
             summary = run_wire(scene, args.out, MPI.COMM_WORLD)
-            print(f"ok: wire model, peak force {summary['peak_tendon_force_N']:.6g} N; "
-                  f"results in {args.out}/")
+            if not args.quiet and MPI.COMM_WORLD.rank == 0:
+                print(f"ok: wire model, peak force {summary['peak_tendon_force_N']:.6g} N; "
+                      f"results in {args.out}/")
             return 0
         from muscle_fenics.simulation import build
 

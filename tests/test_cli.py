@@ -107,3 +107,30 @@ def test_two_ranks_give_the_serial_forces(tmp_path):
         a = np.array([float(r[key]) for r in s])
         b = np.array([float(r[key]) for r in p])
         assert np.allclose(a, b, rtol=1e-8, atol=1e-10 * np.abs(a).max())
+
+
+@pytest.mark.skip_in_parallel
+def test_fiber_scene_end_to_end(tmp_path):
+    out = tmp_path / "fib"
+    assert main(["run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet",
+                 "--set", "solver.t_end=0.05", "--set", "output.fields_every=5"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("n_fibers", "n_segments", "F0_N", "insertion_area_m2"):
+        assert key in summary
+    assert summary["n_fibers"] == 25 and summary["n_segments"] == 500
+    assert summary["models"] == ["matrix", "fibers", "tendon_springs", "inertia"]
+    xdmf = (out / "fibers.xdmf").read_text()
+    assert 'Name="tension_N"' in xdmf and 'Name="displacement"' in xdmf
+    assert xdmf.count("<Time ") == 3  # t = 0 and every 5 of the 10 steps
+    rows = _rows(out / "forces.csv")
+    assert float(rows[-1]["activation"]) == pytest.approx(0.0)  # the burst starts at 0.1 s
+
+
+@pytest.mark.skip_in_parallel
+def test_wire_model_cli(tmp_path):
+    out = tmp_path / "wire"
+    assert main(["run", str(SCENES / "bipennate.toml"), "--out", str(out), "--quiet",
+                 "--set", "model.kind=wire", "--set", "activation.constant=0.6"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["models"] == ["wire"]
+    assert summary["peak_tendon_force_N"] == pytest.approx(0.6 * 1000.0)
