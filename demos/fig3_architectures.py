@@ -41,7 +41,7 @@ def read_forces(path):
 # ## The runs
 
 # %%
-def run_all(out: Path, grids, overrides):
+def run_all(out: Path, grids, overrides, fine_architectures):
     curves, summaries = {}, {}
     comm = MPI.COMM_WORLD
     for arch in ARCHITECTURES:
@@ -50,6 +50,8 @@ def run_all(out: Path, grids, overrides):
         summaries[f"{arch}_wire"] = run_wire(scene, wire_dir, comm)
         curves[f"{arch}_wire"] = read_forces(wire_dir / "forces.csv")
         for name, cells, extra in grids:
+            if name == "fine" and arch not in fine_architectures:
+                continue
             sim = build(load_scene(SCENES / f"{arch}.toml", overrides + extra + [
                 "output.fields_every=0", f"grid.cells={cells}"]))
             run_dir = out / f"{arch}_{name}"
@@ -108,6 +110,9 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, default=Path("results/fig3"))
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--fine-architectures", nargs="*", default=list(ARCHITECTURES),
+                        help="which architectures also run on the fine grid (slow: pennate and "
+                             "bipennate need dt cut-backs there)")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.quick:
@@ -116,7 +121,7 @@ if __name__ == "__main__":
     else:
         grids = [("coarse", 18, []), ("fine", 608, [])]
         overrides = ["solver.scheme=newton", "solver.dt=0.01"]
-    curves, summaries = run_all(args.out, grids, overrides)
+    curves, summaries = run_all(args.out, grids, overrides, args.fine_architectures)
     write_outputs(args.out, curves, summaries)
     failed = [n for n, s in summaries.items() if s["status"] != "ok"]
     print(f"wrote {args.out}/fig3.csv, fig3.png" + (f"; FAILED: {failed}" if failed else ""))
