@@ -214,7 +214,6 @@ class Grid:
             self.phi[t].x.scatter_forward()
             self.phi_cell[t].x.array[self.DG0.dofmap.list.array[:n_local]] = values.mean(axis=1)
             self.phi_cell[t].x.scatter_forward()
-        self.rows = rows
 
     def _cell_rows_and_octants(self) -> tuple[np.ndarray, np.ndarray]:
         """For each local (owned + ghost) cell: its raster row, and for each basix quadrature

@@ -21,6 +21,15 @@ SUMMARY_KEYS = {
 }
 
 
+def _run(scene: str, out, *overrides: str) -> dict:
+    """Run a shipped scene quietly through the CLI; return its summary."""
+    args = ["run", str(SCENES / scene), "--out", str(out), "--quiet"]
+    for o in overrides:
+        args += ["--set", o]
+    assert main(args) == 0
+    return json.loads((out / "summary.json").read_text())
+
+
 def _rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))
@@ -66,10 +75,7 @@ def test_max_principal_strain_of_uniaxial_stretch(comm, tmp_out):
 
 @pytest.mark.skip_in_parallel
 def test_set_overrides_reach_the_run(tmp_path):
-    out = tmp_path / "o"
-    assert main(["run", str(SCENES / "uniaxial.toml"), "--out", str(out), "--quiet",
-                 "--set", "boundary.stretch=1.1", "--set", "solver.dt=0.5"]) == 0
-    summary = json.loads((out / "summary.json").read_text())
+    summary = _run("uniaxial.toml", tmp_path / "o", "boundary.stretch=1.1", "solver.dt=0.5")
     assert summary["n_steps"] == 2
     P11, _ = uniaxial(1.1, MUSCLE)
     assert summary["final_tendon_force_N"] == pytest.approx(P11 * 1e-4, rel=1e-6)
@@ -77,10 +83,7 @@ def test_set_overrides_reach_the_run(tmp_path):
 
 @pytest.mark.skip_in_parallel
 def test_demo_scene_runs(tmp_path):
-    out = tmp_path / "demo"
-    assert main(["run", str(SCENES / "muscle.toml"), "--out", str(out), "--quiet",
-                 "--set", "solver.t_end=0.05"]) == 0
-    summary = json.loads((out / "summary.json").read_text())
+    summary = _run("muscle.toml", tmp_path / "demo", "solver.t_end=0.05")
     assert summary["status"] == "ok"
     assert 10 <= summary["n_cells"] <= 30
     assert "point_loads" in summary["models"] and "inertia" in summary["models"]
@@ -112,9 +115,7 @@ def test_two_ranks_give_the_serial_forces(tmp_path):
 @pytest.mark.skip_in_parallel
 def test_fiber_scene_end_to_end(tmp_path):
     out = tmp_path / "fib"
-    assert main(["run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet",
-                 "--set", "solver.t_end=0.05", "--set", "output.fields_every=5"]) == 0
-    summary = json.loads((out / "summary.json").read_text())
+    summary = _run("parallel.toml", out, "solver.t_end=0.05", "output.fields_every=5")
     for key in ("n_fibers", "n_segments", "F0_N", "insertion_area_m2"):
         assert key in summary
     assert summary["n_fibers"] == 25 and summary["n_segments"] == 500
@@ -128,9 +129,7 @@ def test_fiber_scene_end_to_end(tmp_path):
 
 @pytest.mark.skip_in_parallel
 def test_wire_model_cli(tmp_path):
-    out = tmp_path / "wire"
-    assert main(["run", str(SCENES / "bipennate.toml"), "--out", str(out), "--quiet",
-                 "--set", "model.kind=wire", "--set", "activation.constant=0.6"]) == 0
-    summary = json.loads((out / "summary.json").read_text())
+    summary = _run("bipennate.toml", tmp_path / "wire", "model.kind=wire",
+                   "activation.constant=0.6")
     assert summary["models"] == ["wire"]
     assert summary["peak_tendon_force_N"] == pytest.approx(0.6 * 1000.0)
