@@ -67,6 +67,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{args.scene}: ok; {raster.n_cells} hexes of {raster.spacing[0]:.4g} m, "
                   f"material volume {raster.material_volume:.6g} m³ "
                   f"(surface {surface.volume:.6g} m³)")
+            if scene.fibers.architecture is not None:
+                from muscle_fenics.simulation import make_morph, plan_fibers
+
+                plan = plan_fibers(scene, make_morph(scene, surface))
+                print(f"{plan.architecture.value} fibers: {plan.n_fibers} × "
+                      f"{scene.fibers.segments_per_fiber} segments, F0 = {plan.F0:.4g} N, "
+                      f"insertion area {plan.insertion_area * 1e4:.4g} cm²")
             return 0
         from muscle_fenics.scene import ModelKind
 
