@@ -1,11 +1,11 @@
-"""Embedded Hill fibers: many contractile polylines inside the coarse hexes (paper Sec. 2.3).
+"""Embedded Hill fibers and tendon springs: line models inside the coarse hexes (paper Sec. 2.3).
 
 Every segment of every fiber is a Hill contractile element (:mod:`muscle_fenics.hill`) with
 optimal length Lc0 = its initial length (the paper: "Lc0 was automatically set as initial fiber
 length") and maximal force F0 / Nbf, so that a fiber carries F0 / Nbf in isometric tetanus and
-the Nbf fibers together F0. Positions and velocities come from the grid through the embedding,
-forces go up as Jᵀf and tangents as JᵀKJ (:mod:`muscle_fenics.lines`). The activation a(t) is
-uniform over the muscle.
+the Nbf fibers together F0. Tendon springs are linear, T = E A (λ − 1). Positions and
+velocities come from the grid through the embedding, forces go up as Jᵀf and tangents as JᵀKJ
+(:mod:`muscle_fenics.lines`). The activation a(t) is uniform over the muscle.
 """
 
 from __future__ import annotations
@@ -15,15 +15,35 @@ import typing
 import numpy as np
 
 from muscle_fenics.architecture import FiberSet
-from muscle_fenics.hill import ForceVelocity, HillLaw
+from muscle_fenics.hill import HillLaw
 from muscle_fenics.lines import EmbeddedLines
 from muscle_fenics.state import StepState
 
 
-class Fibers:
-    """The fiber model: a :class:`FiberSet` embedded in V with a Hill law."""
+class _LineModel:
+    """A vector term made of embedded segments with a tension law ``tension(state)``."""
 
-    name = "fibers"
+    lines: EmbeddedLines
+
+    def tension(self, state: StepState):
+        """(λ, λ̇) -> (T, ∂T/∂λ, ∂T/∂λ̇) at ``state``."""
+        raise NotImplementedError
+
+    def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
+        self.lines.add_residual(b_local, state, self.tension(state))
+
+    def add_jacobian(self, A, state: StepState) -> None:
+        self.lines.add_jacobian(A, state, self.tension(state))
+
+    def node_pairs(self):
+        return self.lines.node_pairs()
+
+    def set_dirichlet_mask(self, constrained):
+        self.lines.set_dirichlet_mask(constrained)
+
+
+class Fibers(_LineModel):
+    """The fiber model: a :class:`FiberSet` embedded in V with a Hill law."""
 
     def __init__(self, V, fibers: FiberSet, law: HillLaw, max_isometric_force: float,
                  activation: typing.Callable[[float], float]):
@@ -34,57 +54,31 @@ class Fibers:
         self.activation = activation
         self.F0 = max_isometric_force
         self.lines = EmbeddedLines(V, fibers.points, fibers.segments, what="fiber points")
-        self.optimal_length = self.lines.rest_length
         self.fmax = max_isometric_force / fibers.n_fibers
         self.last_tension = np.zeros(len(fibers.segments))
 
-    def tension(self, t: float, dynamic: bool):
-        a = float(self.activation(t))
-        law = self.law
+    def tension(self, state: StepState):
+        a = float(self.activation(state.t))
 
-        def T(lam, rate):
-            if not dynamic and law.force_velocity != ForceVelocity.NONE:
-                rate = np.zeros_like(rate)
-            return law.force(a, lam, rate, self.fmax)
+        def T(lam, rate):  # rate is 0 when quasi-static (see segments.segment_state)
+            return self.law.force(a, lam, rate, self.fmax)
 
         return T
 
     def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
-        self.last_tension = self.lines.add_residual(
-            b_local, state, self.tension(state.t, state.dt is not None))
-
-    def add_jacobian(self, A, state: StepState) -> None:
-        self.lines.add_jacobian(A, state, self.tension(state.t, state.dt is not None))
-
-    def node_pairs(self):
-        return self.lines.node_pairs()
-
-    def set_dirichlet_mask(self, constrained):
-        self.lines.set_dirichlet_mask(constrained)
+        self.last_tension = self.lines.add_residual(b_local, state, self.tension(state))
 
 
-class TendonSprings:
+class TendonSprings(_LineModel):
     """Linear springs T = E A (λ − 1) embedded along the fiber paths inside the tendons."""
-
-    name = "tendon_springs"
 
     def __init__(self, V, springs: FiberSet, youngs_modulus: float, cross_section: float):
         self.springs = springs
         self.EA = youngs_modulus * cross_section
         self.lines = EmbeddedLines(V, springs.points, springs.segments, what="tendon spring points")
 
-    def _tension(self, lam, rate):
-        T = self.EA * (lam - 1.0)
-        return T, np.full_like(lam, self.EA), np.zeros_like(lam)
+    def tension(self, state: StepState):
+        def T(lam, rate):
+            return self.EA * (lam - 1.0), np.full_like(lam, self.EA), np.zeros_like(lam)
 
-    def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
-        self.lines.add_residual(b_local, state, self._tension)
-
-    def add_jacobian(self, A, state: StepState) -> None:
-        self.lines.add_jacobian(A, state, self._tension)
-
-    def node_pairs(self):
-        return self.lines.node_pairs()
-
-    def set_dirichlet_mask(self, constrained):
-        self.lines.set_dirichlet_mask(constrained)
+        return T

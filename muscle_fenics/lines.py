@@ -26,8 +26,10 @@ import typing
 
 import numpy as np
 import scipy.sparse
+from mpi4py import MPI
 
 from muscle_fenics.embedding import Embedding
+from muscle_fenics.petsc import ADD
 from muscle_fenics.segments import segment_forces
 from muscle_fenics.state import StepState
 
@@ -36,8 +38,6 @@ class EmbeddedLines:
     """Segments between embedded points, with a tension law per segment set by the owner."""
 
     def __init__(self, V, points: np.ndarray, segments: np.ndarray, what: str):
-        from mpi4py import MPI
-
         self.V = V
         self.comm = V.mesh.comm
         self.points = np.ascontiguousarray(points, dtype=np.float64)
@@ -76,26 +76,23 @@ class EmbeddedLines:
     # ------------------------------------------------------------------ kinematics
     def displacements(self, u_local: np.ndarray) -> np.ndarray:
         """J u for every point, (n, 3), on every rank."""
-        from mpi4py import MPI
-
         if self.comm.size == 1:
             return self.emb.positions(u_local)
         out = np.zeros((len(self.points), 3))
         out[self.emb.owned] = self.emb.positions(u_local)
         return self.comm.allreduce(out, op=MPI.SUM)
 
-    def evaluate(self, state: StepState, tension, with_tangent: bool):
-        """Segment tensions, directions and tangents at ``state`` (the last result is reused
-        while ``state.version`` is unchanged)."""
-        cached = self._cache
-        if state.version >= 0 and cached is not None and cached[0] == state.version and \
-                (cached[2][2] is not None or not with_tangent):
-            return cached[2]
-        result = self._evaluate(state, tension, with_tangent)
-        self._cache = (state.version, with_tangent, result)
+    def evaluate(self, state: StepState, tension):
+        """Segment tensions, directions and tangents at ``state``. The tangent is always
+        computed (SNES asks for the Jacobian at the state of the last residual), and the result
+        is reused while ``state.version`` is unchanged."""
+        if state.version >= 0 and self._cache is not None and self._cache[0] == state.version:
+            return self._cache[1]
+        result = self._evaluate(state, tension)
+        self._cache = (state.version, result)
         return result
 
-    def _evaluate(self, state: StepState, tension, with_tangent: bool):
+    def _evaluate(self, state: StepState, tension):
         x = self.points + self.displacements(state.u)
         if state.dt is None:
             xn = x
@@ -105,14 +102,12 @@ class EmbeddedLines:
                 self._previous = (key, self.points + self.displacements(state.u_n))
             xn = self._previous[1]
         p, q = self.segments[:, 0], self.segments[:, 1]
-        return segment_forces(x[p], x[q], xn[p], xn[q], self.rest_length, state.dt, tension,
-                              with_tangent)
+        return segment_forces(x[p], x[q], xn[p], xn[q], self.rest_length, state.dt, tension)
 
     # ------------------------------------------------------------------ residual
     def add_residual(self, b_local: np.ndarray, state: StepState, tension) -> np.ndarray:
-        """b += Jᵀ r for the owned points; returns the segment tensions. The tangent is
-        computed on the way (SNES asks for the Jacobian at the same state next)."""
-        T, e, _ = self.evaluate(state, tension, with_tangent=True)
+        """b += Jᵀ r for the owned points; returns the segment tensions."""
+        T, e, _ = self.evaluate(state, tension)
         self.emb.add_forces(b_local, self.incidence @ (T[:, None] * e))
         return T
 
@@ -174,11 +169,9 @@ class EmbeddedLines:
 
     def add_jacobian(self, A, state: StepState, tension) -> None:
         """A += Jᵀ K J (global indices, ADD; A is not assembled here)."""
-        from petsc4py import PETSc
-
-        _, _, K = self.evaluate(state, tension, with_tangent=True)
+        _, _, K = self.evaluate(state, tension)
         m = self._map()
         # petsc4py's blocked IJV takes each 3×3 block's values contiguously (row-major)
         values = (m["S"] @ K.reshape(-1, 9)).reshape(-1, 3, 3) * m["mask"]
         A.setValuesBlockedIJV(m["indptr"], m["indices"], values.reshape(-1),
-                              addv=PETSc.InsertMode.ADD, rowmap=m["rowmap"])
+                              addv=ADD, rowmap=m["rowmap"])

@@ -39,8 +39,6 @@ def measures(mesh):
 class Matrix:
     """The matrix contribution: a UFL potential energy Π(u)."""
 
-    name = "matrix"
-
     def __init__(self, grid: Grid, laws: dict[str, MatrixLaw], volumetric: Volumetric):
         self.grid = grid
         self.laws = laws

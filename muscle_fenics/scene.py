@@ -546,6 +546,9 @@ def _cross_checks(scene: Scene) -> None:
     if scene.fibers.architecture is not None and g.kind == GeometryKind.BOX:
         raise SceneError("fibers.architecture", scene.fibers.architecture.value,
                          "fiber architectures need a muscle or surface geometry")
+    if scene.tendon_springs.enabled and g.kind == GeometryKind.BOX:
+        raise SceneError("tendon_springs.enabled", True,
+                         "tendon springs need a muscle or surface geometry")
     if scene.model.kind == ModelKind.WIRE and scene.fibers.architecture is None:
         raise SceneError("model.kind", "wire",
                          "the wire model takes its F0 from [fibers] (set fibers.architecture)")

@@ -1,8 +1,10 @@
 """From a scene to a run: geometry → grid → models → stepper → outputs.
 
-:func:`build` assembles exactly the models the scene names (today: the matrix, and loads when
-the scene has any) and returns a :class:`Simulation`; :meth:`Simulation.run` steps it and
-writes forces.csv, summary.json and fields.xdmf into the output folder.
+:func:`build` assembles exactly the models the scene names (the matrix always; fibers, tendon
+springs, point and area loads and inertia when the scene asks for them) and returns a
+:class:`Simulation`; :meth:`Simulation.run` steps it and writes forces.csv, summary.json,
+fields.xdmf and, with fibers, fibers.xdmf into the output folder. The wire model has no grid
+and runs through :func:`muscle_fenics.wire.run_wire`.
 """
 
 from __future__ import annotations
@@ -130,12 +132,12 @@ def hill_law(scene: Scene) -> HillLaw:
                    passive=f.passive)
 
 
-def make_tendon_springs(scene: Scene, surface: Surface) -> tuple[arch.FiberSet, float]:
+def make_tendon_springs(scene: Scene, surface: Surface,
+                        morph: arch.Morph) -> tuple[arch.FiberSet, float]:
     """Straight springs along x through each tendon (seeds spread over its cross-section) and
     the cross-section of one spring."""
     g, ts = scene.geometry, scene.tendon_springs
     lo, hi = surface.bounds
-    morph = make_morph(scene, surface)
     r_t = float(morph.radius(lo[0] + 0.5 * g.tendon_length))
     seeds = arch.sunflower(ts.n_springs) * r_t * scene.fibers.margin
     lines = []
@@ -262,11 +264,10 @@ class Simulation:
 def _fiber_summary(plan: FiberPlan | None, fibers: Fibers | None) -> dict:
     if plan is None:
         return {"n_fibers": 0, "n_segments": 0, "F0_N": 0.0, "insertion_area_m2": 0.0}
-    out = {"architecture": plan.architecture.value, "n_fibers": plan.n_fibers,
-           "F0_N": plan.F0, "insertion_area_m2": plan.insertion_area,
-           "reference_insertion_area_m2": plan.reference_area}
-    out["n_segments"] = len(fibers.fibers.segments) if fibers is not None else 1
-    return out
+    return {"architecture": plan.architecture.value, "n_fibers": plan.n_fibers,
+            "n_segments": len(fibers.fibers.segments), "F0_N": plan.F0,
+            "insertion_area_m2": plan.insertion_area,
+            "reference_insertion_area_m2": plan.reference_area}
 
 
 def _progress(total: int, enabled: bool):
@@ -298,8 +299,8 @@ def build(scene: Scene, comm=None) -> Simulation:
     activation = make_activation(scene)
     vector_terms = []
     fibers, plan = None, None
+    morph = make_morph(scene, surface) if scene.geometry.kind != GeometryKind.BOX else None
     if scene.fibers.architecture is not None:
-        morph = make_morph(scene, surface)
         plan = plan_fibers(scene, morph)
         fiber_set = arch.make_fibers(plan.architecture, plan.n_fibers,
                                      scene.fibers.segments_per_fiber, morph)
@@ -315,7 +316,7 @@ def build(scene: Scene, comm=None) -> Simulation:
         vector_terms.append(fibers)
         models.append("fibers")
     if scene.tendon_springs.enabled:
-        springs, area = make_tendon_springs(scene, surface)
+        springs, area = make_tendon_springs(scene, surface, morph)
         vector_terms.append(TendonSprings(V, springs, scene.tendon_springs.youngs_modulus,
                                           area))
         models.append("tendon_springs")

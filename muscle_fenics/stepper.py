@@ -112,7 +112,7 @@ class StepReport:
 class Stepper:
     """Discretises the physics' residual in time and solves each step with SNES + MINRES."""
 
-    def __init__(self, physics: Physics, options: SolverOptions, dt: float, jit_params=None):
+    def __init__(self, physics: Physics, options: SolverOptions, dt: float):
         self.physics = physics
         self.options = options
         u = physics.u
@@ -150,9 +150,9 @@ class Stepper:
         else:
             self.mass = None
         jacobian = ufl.derivative(residual, u, du)
-        self.R = mp.SplitForm(residual, jit_params)
-        self.Jf = mp.SplitForm(jacobian, jit_params)
-        self.f_int_form = mp.SplitForm(f_int, jit_params)
+        self.R = mp.SplitForm(residual)
+        self.Jf = mp.SplitForm(jacobian)
+        self.f_int_form = mp.SplitForm(f_int)
         self.jacobian_terms = [t for t in physics.vector_terms if hasattr(t, "add_jacobian")]
         self.A = self._create_matrix()
         if self.jacobian_terms:
@@ -191,23 +191,25 @@ class Stepper:
                                          np.concatenate(cols))
 
     @staticmethod
-    def _constrained_nodes(V, bcs):
-        """fn(global nodes (n,)) -> (n, 3) bool: which components are Dirichlet dofs."""
-        from mpi4py import MPI
-
-        imap = V.dofmap.index_map
-        local = [np.zeros(0, dtype=np.int64)]
+    def _owned_bc_dofs(bcs) -> np.ndarray:
+        """Local (unrolled) indices of the owned Dirichlet dofs."""
+        owned = [np.zeros(0, dtype=np.int32)]
         for bc in bcs:
             dofs, first_ghost = bc.dof_indices()
-            owned = dofs[:first_ghost]
-            local.append(imap.local_to_global(owned // 3) * 3 + owned % 3)
-        keys = np.unique(np.concatenate(V.mesh.comm.allgather(np.concatenate(local))))
+            owned.append(dofs[:first_ghost])
+        return np.concatenate(owned)
+
+    @classmethod
+    def _constrained_nodes(cls, V, bcs):
+        """fn(global nodes (n,)) -> (n, 3) bool: which components are Dirichlet dofs."""
+        owned = cls._owned_bc_dofs(bcs)
+        local = V.dofmap.index_map.local_to_global(owned // 3) * 3 + owned % 3
+        keys = np.unique(np.concatenate(V.mesh.comm.allgather(local)))
 
         def constrained(nodes):
             k = nodes[:, None] * 3 + np.arange(3)[None, :]
             return np.isin(k, keys)
 
-        del MPI
         return constrained
 
     def _step_state(self) -> StepState:
@@ -269,13 +271,11 @@ class Stepper:
         d.array[:] *= (1.0 / h**2 + self.options.rayleigh_mass / h) * self._bc_mask
         return d
 
-    @staticmethod
-    def _bc_owned_mask(V, bcs) -> np.ndarray:
-        n = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
-        mask = np.ones(n)
-        for bc in bcs:
-            dofs, first_ghost = bc.dof_indices()
-            mask[dofs[:first_ghost]] = 0.0
+    @classmethod
+    def _bc_owned_mask(cls, V, bcs) -> np.ndarray:
+        """1 on the owned free dofs, 0 on the owned Dirichlet ones."""
+        mask = np.ones(V.dofmap.index_map.size_local * V.dofmap.index_map_bs)
+        mask[cls._owned_bc_dofs(bcs)] = 0.0
         return mask
 
     def _J(self, snes, x, A, P) -> None:
