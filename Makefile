@@ -12,10 +12,10 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-done
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-APT_PACKAGES := python3-dolfinx-real python3-petsc4py python3-ufl python3-gmsh python3-meshio \
+APT_PACKAGES := python3-dolfinx-real python3-petsc4py python3-ufl python3-gmsh python3-meshio python3-numba \
 	python3-mpi4py python3-scipy python3-matplotlib python3-tqdm python3-pytest python3-venv \
 	python3-setuptools python3-wheel openmpi-bin
-STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, mpi4py, scipy, matplotlib, tqdm, pytest, setuptools
+STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, numba, mpi4py, scipy, matplotlib, tqdm, pytest, setuptools
 RUFF := ruff==0.8.4
 MPIRUN := mpirun --allow-run-as-root --oversubscribe -n 2
 DEMO_OUT := results/demo

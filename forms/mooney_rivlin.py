@@ -7,6 +7,16 @@
 
 The split lets the discretisation integrate Ψ_vol differently from Ψ_dev (selective reduced
 integration against volumetric locking, see muscle_fenics/matrix.py).
+
+The energy is the definition. For speed the deviatoric part also has its stress in closed form,
+S = 2 ∂Ψ_dev/∂C with ψ1 = ∂Ψ/∂Ī1 = C10 + 2 C20 (Ī1−3) + C11 (Ī2−3),
+ψ2 = ∂Ψ/∂Ī2 = C01 + 2 C02 (Ī2−3) + C11 (Ī1−3):
+
+    S = 2 ψ1 J^{-2/3} (I − I1/3 C⁻¹) + 2 ψ2 J^{-4/3} (I1 I − C − 2/3 I2 C⁻¹),   P = F S.
+
+``ufl.derivative`` of ∫ P : ∇v gives the Jacobian from a 3× smaller generated kernel than the
+second derivative of Ψ (measured: 19 vs 53 µs per hex, 2×2×2 points); the test suite checks
+that ∫ P : ∇v equals ``ufl.derivative`` of ∫ Ψ_dev to round-off.
 """
 
 from __future__ import annotations
@@ -34,3 +44,20 @@ def volumetric_energy(F, K):
     """Ψ_vol(F) = K/2 (J − 1)² per unit reference volume."""
     J = ufl.det(F)
     return 0.5 * K * (J - 1.0) ** 2
+
+
+def deviatoric_stress(F, C10, C01, C20, C02, C11):
+    """First Piola–Kirchhoff stress P = F S of Ψ_dev (closed form, see the module docstring)."""
+    C = F.T * F
+    J = ufl.det(F)
+    I1 = ufl.tr(C)
+    I2 = 0.5 * (I1 * I1 - ufl.tr(C * C))
+    Cinv = ufl.inv(C)
+    Id = ufl.Identity(3)
+    a = J ** (-2.0 / 3.0) * I1 - 3.0
+    b = J ** (-4.0 / 3.0) * I2 - 3.0
+    psi1 = C10 + 2.0 * C20 * a + C11 * b
+    psi2 = C01 + 2.0 * C02 * b + C11 * a
+    S = 2.0 * psi1 * J ** (-2.0 / 3.0) * (Id - I1 / 3.0 * Cinv) \
+        + 2.0 * psi2 * J ** (-4.0 / 3.0) * (I1 * Id - C - 2.0 / 3.0 * I2 * Cinv)
+    return F * S

@@ -1,6 +1,7 @@
 """Hill-type contractile element (paper eq. 4; the law of SOFA's Flexible plugin).
 
-Pure numpy on arrays, with exact derivatives; no PETSc, no DOLFINx. For a segment of current
+Compiled (numba) elementwise functions on arrays, with exact derivatives; no PETSc, no
+DOLFINx. For a segment of current
 length L, optimal length Lc0, stretch λ = L / Lc0 and stretch rate λ̇ = L̇ / Lc0 (1/s):
 
     F = a · fl(λ) · fv(λ̇, a·fl) · F0 / Nbf  (+ fp(λ) · F0 / Nbf if passive fibers are on)
@@ -28,6 +29,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 
@@ -47,6 +49,91 @@ class ForceVelocity(str, enum.Enum):
     BOUNDED = "bounded"
     PAPER = "paper"
     NONE = "none"
+
+
+_FV_CODE = {ForceVelocity.BOUNDED: 0, ForceVelocity.PAPER: 1, ForceVelocity.NONE: 2}
+
+
+@numba.njit(cache=True, inline="always")
+def _fl(lam, b2, gaussian):
+    """(fl, dfl/dλ)."""
+    if not gaussian:
+        return 1.0, 0.0
+    f = np.exp(-((lam - 1.0) ** 2) / b2)
+    return f, f * (-2.0 * (lam - 1.0) / b2)
+
+
+@numba.njit(cache=True, inline="always")
+def _fv(rate, vmax, kind, vsh, fe):
+    """(fv, ∂fv/∂λ̇, ∂fv/∂Vmax); kind 0 bounded, 1 paper, 2 none."""
+    if kind == 2:
+        return 1.0, 0.0, 0.0
+    if rate <= 0.0 or kind == 1:  # hyperbola Vsh (V + r) / (Vsh V − r)
+        if rate < -vmax:
+            return 0.0, 0.0, 0.0
+        den = vsh * vmax - rate
+        num = vmax + rate
+        return (vsh * num / den, vsh * (den + num) / den ** 2,
+                vsh * (den - num * vsh) / den ** 2)
+    c = (fe - 1.0) * vsh / (1.0 + vsh)
+    den = rate + c * vmax
+    num = fe * rate + c * vmax
+    return num / den, (fe * den - num) / den ** 2, (c * den - num * c) / den ** 2
+
+
+@numba.njit(cache=True, inline="always")
+def _fp(lam, passive, k, e0):
+    """(fp, dfp/dλ)."""
+    if not passive or lam <= 1.0:
+        return 0.0, 0.0
+    scale = 1.0 / (np.exp(k) - 1.0)
+    e = np.exp(k * (lam - 1.0) / e0)
+    return (e - 1.0) * scale, e * k / e0 * scale
+
+
+@numba.njit(cache=True)
+def _force(a, lam, rate, fmax, b2, gaussian, vvm, ver, kind, vsh, fe, passive, k, e0):
+    n = lam.shape[0]
+    T = np.empty(n)
+    T_lam = np.empty(n)
+    T_rate = np.empty(n)
+    for s in range(n):
+        fl, dfl = _fl(lam[s], b2, gaussian)
+        vmax = vvm * (1.0 - ver * (1.0 - a * fl))
+        fv, dfv_rate, dfv_vmax = _fv(rate[s], vmax, kind, vsh, fe)
+        fp, dfp = _fp(lam[s], passive, k, e0)
+        T[s] = fmax * (a * fl * fv + fp)
+        T_lam[s] = fmax * (a * (dfl * fv + fl * dfv_vmax * vvm * ver * a * dfl) + dfp)
+        T_rate[s] = fmax * a * fl * dfv_rate
+    return T, T_lam, T_rate
+
+
+@numba.njit(cache=True)
+def _fl_array(lam, b2, gaussian):
+    f, d = np.empty(lam.shape[0]), np.empty(lam.shape[0])
+    for s in range(lam.shape[0]):
+        f[s], d[s] = _fl(lam[s], b2, gaussian)
+    return f, d
+
+
+@numba.njit(cache=True)
+def _fv_array(rate, vmax, kind, vsh, fe):
+    f, dr, dv = np.empty(rate.shape[0]), np.empty(rate.shape[0]), np.empty(rate.shape[0])
+    for s in range(rate.shape[0]):
+        f[s], dr[s], dv[s] = _fv(rate[s], vmax[s], kind, vsh, fe)
+    return f, dr, dv
+
+
+@numba.njit(cache=True)
+def _fp_array(lam, passive, k, e0):
+    f, d = np.empty(lam.shape[0]), np.empty(lam.shape[0])
+    for s in range(lam.shape[0]):
+        f[s], d[s] = _fp(lam[s], passive, k, e0)
+    return f, d
+
+
+def _array(x):
+    return np.ascontiguousarray(np.atleast_1d(x), dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,13 +167,9 @@ class HillLaw:
 
     # ---------------------------------------------------------------- pieces
     def fl(self, lam):
-        """(fl, dfl/dλ)."""
-        lam = np.asarray(lam, dtype=np.float64)
-        if self.force_length == ForceLength.NONE:
-            return np.ones_like(lam), np.zeros_like(lam)
-        b2 = self.fl_width ** 2
-        f = np.exp(-((lam - 1.0) ** 2) / b2)
-        return f, f * (-2.0 * (lam - 1.0) / b2)
+        """(fl, dfl/dλ) for an array of stretches."""
+        return _fl_array(_array(lam), self.fl_width ** 2,
+                         self.force_length == ForceLength.GAUSSIAN)
 
     def vmax(self, a, fl):
         """(Vmax, dVmax/d(fl)) = Vvm (1 − Ver (1 − a fl))."""
@@ -95,60 +178,27 @@ class HillLaw:
 
     def fv(self, rate, vmax):
         """(fv, ∂fv/∂λ̇, ∂fv/∂Vmax) for stretch rates ``rate`` (1/s)."""
-        rate = np.asarray(rate, dtype=np.float64)
-        vmax = np.broadcast_to(np.asarray(vmax, dtype=np.float64), rate.shape)
-        if self.force_velocity == ForceVelocity.NONE:
-            z = np.zeros_like(rate)
-            return np.ones_like(rate), z, z
-        vsh = self.fv_shape
-        f = np.empty_like(rate)
-        d_rate = np.empty_like(rate)
-        d_vmax = np.empty_like(rate)
-        conc = rate <= 0.0
-        if self.force_velocity == ForceVelocity.PAPER:
-            conc = np.ones_like(conc)
-        # hyperbola Vsh (V + r) / (Vsh V − r)
-        r, v = rate[conc], vmax[conc]
-        den = vsh * v - r
-        f[conc] = vsh * (v + r) / den
-        d_rate[conc] = vsh * (den + (v + r)) / den ** 2
-        d_vmax[conc] = vsh * (den - (v + r) * vsh) / den ** 2
-        stalled = conc & (rate < -vmax)
-        f[stalled], d_rate[stalled], d_vmax[stalled] = 0.0, 0.0, 0.0
-        ecc = ~conc
-        if np.any(ecc):
-            fe = self.eccentric_max
-            c = (fe - 1.0) * vsh / (1.0 + vsh)
-            r, v = rate[ecc], vmax[ecc]
-            den = r + c * v
-            f[ecc] = (fe * r + c * v) / den
-            d_rate[ecc] = (fe * den - (fe * r + c * v)) / den ** 2
-            d_vmax[ecc] = (c * den - (fe * r + c * v) * c) / den ** 2
-        return f, d_rate, d_vmax
+        rate = _array(rate)
+        vmax = np.ascontiguousarray(np.broadcast_to(_array(vmax), rate.shape))
+        return _fv_array(rate, vmax, _FV_CODE[self.force_velocity], self.fv_shape,
+                         self.eccentric_max)
 
     def fp(self, lam):
         """(fp, dfp/dλ): passive fiber force per F0 (0 unless ``passive``)."""
-        lam = np.asarray(lam, dtype=np.float64)
-        if not self.passive:
-            return np.zeros_like(lam), np.zeros_like(lam)
-        k, e0 = self.passive_shape, self.passive_strain
-        s = np.maximum(lam - 1.0, 0.0)
-        scale = 1.0 / (np.exp(k) - 1.0)
-        e = np.exp(k * s / e0)
-        return (e - 1.0) * scale, np.where(lam > 1.0, e * k / e0 * scale, 0.0)
+        return _fp_array(_array(lam), self.passive, self.passive_shape, self.passive_strain)
 
     # ---------------------------------------------------------------- the force
     def force(self, a, lam, rate, fmax):
         """Segment tension and its partial derivatives.
 
-        ``a``: activation (scalar or array), ``lam``: stretch, ``rate``: stretch rate (1/s),
-        ``fmax``: F0/Nbf per segment (N). Returns (T, ∂T/∂λ, ∂T/∂λ̇) in N.
+        ``a``: activation (scalar), ``lam``: stretches, ``rate``: stretch rates (1/s),
+        ``fmax``: F0/Nbf per segment (N). Returns (T, ∂T/∂λ, ∂T/∂λ̇) in N, with
+        T = fmax (a fl fv + fp), ∂T/∂λ = fmax (a (fl′ fv + fl ∂fv/∂Vmax · Vvm Ver a fl′) + fp′).
         """
-        fl, dfl = self.fl(lam)
-        vmax, dv_dfl = self.vmax(a, fl)
-        fv, dfv_rate, dfv_vmax = self.fv(rate, vmax)
-        fp, dfp = self.fp(lam)
-        T = fmax * (a * fl * fv + fp)
-        dT_lam = fmax * (a * (dfl * fv + fl * dfv_vmax * dv_dfl * dfl) + dfp)
-        dT_rate = fmax * a * fl * dfv_rate
-        return T, dT_lam, dT_rate
+        lam = _array(lam)
+        rate = np.ascontiguousarray(np.broadcast_to(_array(rate), lam.shape))
+        return _force(float(a), lam, rate, float(fmax), self.fl_width ** 2,
+                      self.force_length == ForceLength.GAUSSIAN, self.max_contraction_velocity,
+                      self.velocity_activation_ratio, _FV_CODE[self.force_velocity],
+                      self.fv_shape, self.eccentric_max, self.passive, self.passive_shape,
+                      self.passive_strain)

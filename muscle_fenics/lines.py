@@ -5,33 +5,101 @@ Per residual evaluation:
 
 1. each rank maps its owned points down, x = X + J u (and x_n from u_n), and one allreduce
    gives every rank all point positions;
-2. every rank evaluates all segments (vectorised numpy, identical on every rank);
-3. each rank adds Jᵀ f for the points it owns into its local residual (the assembler's
+2. every rank evaluates all segments (compiled loops, :mod:`muscle_fenics.segments`,
+   identical on every rank);
+3. each rank adds Jᵀ f for the segment ends it owns into its local residual (the assembler's
    reverse ghost scatter completes it).
 
 Jacobian: the segment tangents K (3×3, see :mod:`muscle_fenics.segments`) go up as JᵀKJ: block
 (i, j) of node pair (i ∈ hex(a), j ∈ hex(b)) receives ± N_a,i N_b,j K for point pair (a, b).
-The map from segment tangents to node-pair blocks is a sparse matrix built once, so a Jacobian
-update is one sparse product and one ``setValuesBlockedIJV`` call with global indices. Each
-segment is written by the rank that owns its first point; rows and columns of Dirichlet dofs
-are masked out
-(they keep DOLFINx's identity rows). The node pairs extend the FEM sparsity pattern once
-(serially, all of them; under MPI those whose column is not on the rank are allocated by PETSc
-at the first assembly).
+The weights from segment tangents to node-pair blocks form a sparse matrix S built once, so a
+Jacobian update is one compiled product S·K and one ``setValuesBlockedIJV`` call with global
+indices. Each segment is written by the rank that owns its first point; rows and columns of
+Dirichlet dofs are masked out (the stepper puts 1 on their diagonal). The node pairs extend
+the FEM sparsity pattern once (serially, all of them; under MPI those whose column is not on
+the rank are allocated by PETSc at the first assembly).
+
+The loops are numba-compiled (``cache=True``); measured on the bipennate scene (150 × 20
+segments, 20 hexes), S·K takes 0.4 ms against 1.0 ms for scipy's sparse product.
 """
 
 from __future__ import annotations
 
 import typing
 
+import numba
 import numpy as np
 import scipy.sparse
 from mpi4py import MPI
 
 from muscle_fenics.embedding import Embedding
 from muscle_fenics.petsc import ADD
-from muscle_fenics.segments import segment_forces
+from muscle_fenics.segments import line_forces
 from muscle_fenics.state import StepState
+
+
+@numba.njit(cache=True)
+def _gather(out, rows, N, dofs, u3):
+    """out[rows[r]] += Σ_k N[r, k] u3[dofs[r, k]]: J u for the owned points."""
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        for k in range(8):
+            w = N[r, k]
+            d = dofs[r, k]
+            out[i, 0] += w * u3[d, 0]
+            out[i, 1] += w * u3[d, 1]
+            out[i, 2] += w * u3[d, 2]
+
+
+@numba.njit(cache=True)
+def _add_segment_forces(b3, seg, T, e, row_of_point, N, dofs):
+    """b3[dofs] += Nᵀ (±T ê) for the segment ends this rank owns (row_of_point ≥ 0)."""
+    for s in range(seg.shape[0]):
+        for side in range(2):
+            r = row_of_point[seg[s, side]]
+            if r < 0:
+                continue
+            f = T[s] if side == 1 else -T[s]
+            for k in range(8):
+                w = f * N[r, k]
+                d = dofs[r, k]
+                b3[d, 0] += w * e[s, 0]
+                b3[d, 1] += w * e[s, 1]
+                b3[d, 2] += w * e[s, 2]
+
+
+@numba.njit(cache=True)
+def _block_values(indptr, seg, weight, K, mask):
+    """values[b] = mask[b] ∘ Σ_j weight[j] K[seg[j]] for the node-pair blocks b (CSR rows);
+    K and mask flattened to 9 per segment/block (scalar accumulators: 2.7× faster than a 3×3
+    temporary, measured)."""
+    n = indptr.shape[0] - 1
+    values = np.empty((n, 9))
+    for b in range(n):
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = 0.0
+        for j in range(indptr[b], indptr[b + 1]):
+            w = weight[j]
+            s = seg[j]
+            a0 += w * K[s, 0]
+            a1 += w * K[s, 1]
+            a2 += w * K[s, 2]
+            a3 += w * K[s, 3]
+            a4 += w * K[s, 4]
+            a5 += w * K[s, 5]
+            a6 += w * K[s, 6]
+            a7 += w * K[s, 7]
+            a8 += w * K[s, 8]
+        m = mask[b]
+        values[b, 0] = a0 * m[0]
+        values[b, 1] = a1 * m[1]
+        values[b, 2] = a2 * m[2]
+        values[b, 3] = a3 * m[3]
+        values[b, 4] = a4 * m[4]
+        values[b, 5] = a5 * m[5]
+        values[b, 6] = a6 * m[6]
+        values[b, 7] = a7 * m[7]
+        values[b, 8] = a8 * m[8]
+    return values
 
 
 class EmbeddedLines:
@@ -64,23 +132,22 @@ class EmbeddedLines:
         if np.any(L0 <= 0):
             raise ValueError(f"{what}: {int(np.sum(L0 <= 0))} segments have zero length")
         self.rest_length = L0
-        # incidence (points × segments): point forces = D @ (T ê), +1 at q, −1 at p
-        s = np.arange(len(self.segments))
-        self.incidence = scipy.sparse.csr_matrix(
-            (np.concatenate([np.ones(len(s)), -np.ones(len(s))]),
-             (np.concatenate([self.segments[:, 1], self.segments[:, 0]]),
-              np.concatenate([s, s]))),
-            shape=(n, len(s)),
-        )[self.emb.owned]
+        self.row_of_point = np.full(n, -1, dtype=np.int64)
+        self.row_of_point[self.emb.owned] = np.arange(len(self.emb.owned))
+        self._N = np.ascontiguousarray(self.emb.N, dtype=np.float64)
+        self._dofs = np.ascontiguousarray(self.emb.dofs, dtype=np.int64)
+        self._owned = np.ascontiguousarray(self.emb.owned, dtype=np.int64)
 
     # ------------------------------------------------------------------ kinematics
-    def displacements(self, u_local: np.ndarray) -> np.ndarray:
-        """J u for every point, (n, 3), on every rank."""
+    def positions(self, u_local: np.ndarray) -> np.ndarray:
+        """x = X + J u for every point, (n, 3), on every rank."""
         if self.comm.size == 1:
-            return self.emb.positions(u_local)
+            out = self.points.copy()
+            _gather(out, self._owned, self._N, self._dofs, u_local.reshape(-1, 3))
+            return out
         out = np.zeros((len(self.points), 3))
-        out[self.emb.owned] = self.emb.positions(u_local)
-        return self.comm.allreduce(out, op=MPI.SUM)
+        _gather(out, self._owned, self._N, self._dofs, u_local.reshape(-1, 3))
+        return self.points + self.comm.allreduce(out, op=MPI.SUM)
 
     def evaluate(self, state: StepState, tension):
         """Segment tensions, directions and tangents at ``state``. The tangent is always
@@ -93,22 +160,22 @@ class EmbeddedLines:
         return result
 
     def _evaluate(self, state: StepState, tension):
-        x = self.points + self.displacements(state.u)
+        x = self.positions(state.u)
         if state.dt is None:
             xn = x
         else:  # u_n is fixed while (t, Δt) is: one step attempt
             key = (state.t, state.dt)
             if self._previous is None or self._previous[0] != key:
-                self._previous = (key, self.points + self.displacements(state.u_n))
+                self._previous = (key, self.positions(state.u_n))
             xn = self._previous[1]
-        p, q = self.segments[:, 0], self.segments[:, 1]
-        return segment_forces(x[p], x[q], xn[p], xn[q], self.rest_length, state.dt, tension)
+        return line_forces(x, xn, self.segments, self.rest_length, state.dt, tension)
 
     # ------------------------------------------------------------------ residual
     def add_residual(self, b_local: np.ndarray, state: StepState, tension) -> np.ndarray:
         """b += Jᵀ r for the owned points; returns the segment tensions."""
         T, e, _ = self.evaluate(state, tension)
-        self.emb.add_forces(b_local, self.incidence @ (T[:, None] * e))
+        _add_segment_forces(b_local.reshape(-1, 3), self.segments, T, e, self.row_of_point,
+                            self._N, self._dofs)
         return T
 
     # ------------------------------------------------------------------ Jacobian
@@ -156,7 +223,7 @@ class EmbeddedLines:
         self._jacobian_map = {
             "S": S, "rows": urows, "cols": ucols, "rowmap": row_ids.astype(np.int32),
             "indptr": indptr, "indices": ucols.astype(np.int32),
-            "mask": np.ones((len(unique), 3, 3)),
+            "mask": np.ones((len(unique), 9)),
         }
         return self._jacobian_map
 
@@ -165,13 +232,14 @@ class EmbeddedLines:
         m = self._map()
         rc = constrained_global(m["rows"])
         cc = constrained_global(m["cols"])
-        m["mask"] = (~rc)[:, :, None] * (~cc)[:, None, :]
+        m["mask"] = ((~rc)[:, :, None] * (~cc)[:, None, :]).reshape(-1, 9).astype(np.float64)
 
     def add_jacobian(self, A, state: StepState, tension) -> None:
         """A += Jᵀ K J (global indices, ADD; A is not assembled here)."""
         _, _, K = self.evaluate(state, tension)
         m = self._map()
         # petsc4py's blocked IJV takes each 3×3 block's values contiguously (row-major)
-        values = (m["S"] @ K.reshape(-1, 9)).reshape(-1, 3, 3) * m["mask"]
+        S = m["S"]
+        values = _block_values(S.indptr, S.indices, S.data, K.reshape(-1, 9), m["mask"])
         A.setValuesBlockedIJV(m["indptr"], m["indices"], values.reshape(-1),
                               addv=ADD, rowmap=m["rowmap"])

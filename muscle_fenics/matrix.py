@@ -23,7 +23,11 @@ from __future__ import annotations
 import dolfinx
 import ufl
 
-from muscle_fenics.forms.mooney_rivlin import deviatoric_energy, volumetric_energy
+from muscle_fenics.forms.mooney_rivlin import (
+    deviatoric_energy,
+    deviatoric_stress,
+    volumetric_energy,
+)
 from muscle_fenics.grid import QUADRATURE_DEGREE, TISSUES, Grid
 from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.scene import Volumetric
@@ -52,22 +56,42 @@ class Matrix:
             for t, law in laws.items()
         }
 
+    def _weighted(self, key, fractions):
+        """Σ_t φ_t c_t: Ψ_dev and Ψ_vol are linear in the material constants, so the tissues
+        share one energy with fraction-weighted constants (one kernel, not one per tissue)."""
+        return sum(fractions[t] * self.constants[t][key] for t in TISSUES)
+
+    def _deviatoric_constants(self):
+        return [self._weighted(k, self.grid.phi) for k in ("C10", "C01", "C20", "C02", "C11")]
+
+    def _volumetric(self, F):
+        """(Ψ_vol, its measure): one point per hex with cell-mean fractions, or 2×2×2."""
+        dx2, dx1 = measures(self.grid.mesh)
+        if self.volumetric == Volumetric.REDUCED:
+            return volumetric_energy(F, self._weighted("K", self.grid.phi_cell)), dx1
+        return volumetric_energy(F, self._weighted("K", self.grid.phi)), dx2
+
+    def _occupied(self):
+        return ufl.gt(sum(self.grid.phi[t] for t in TISSUES), 0.0)
+
     def energy(self, u) -> ufl.Form:
         """Π_matrix(u) as a UFL form (a functional of u)."""
-        dx2, dx1 = measures(self.grid.mesh)
+        dx2, _ = measures(self.grid.mesh)
         F = ufl.Identity(3) + ufl.grad(u)
-        total = 0
-        for t in TISSUES:
-            c = self.constants[t]
-            psi_dev = deviatoric_energy(F, c["C10"], c["C01"], c["C20"], c["C02"], c["C11"])
-            psi_vol = volumetric_energy(F, c["K"])
-            phi = self.grid.phi[t]
-            total += ufl.conditional(ufl.gt(phi, 0.0), phi * psi_dev, 0.0) * dx2
-            if self.volumetric == Volumetric.REDUCED:
-                total += self.grid.phi_cell[t] * psi_vol * dx1
-            else:
-                total += self.grid.phi[t] * psi_vol * dx2
-        return total
+        psi_dev = deviatoric_energy(F, *self._deviatoric_constants())
+        psi_vol, dx_v = self._volumetric(F)
+        return ufl.conditional(self._occupied(), psi_dev, 0.0) * dx2 + psi_vol * dx_v
+
+    def internal_force(self, u, v) -> ufl.Form:
+        """∂Π_matrix/∂u in direction v: the deviatoric part from its closed-form stress
+        (forms/mooney_rivlin.deviatoric_stress; equal to ``ufl.derivative`` of
+        :meth:`energy`, tested), the volumetric part by ``ufl.derivative``."""
+        dx2, _ = measures(self.grid.mesh)
+        F = ufl.Identity(3) + ufl.grad(u)
+        P = deviatoric_stress(F, *self._deviatoric_constants())
+        psi_vol, dx_v = self._volumetric(F)
+        dev = ufl.conditional(self._occupied(), ufl.inner(P, ufl.grad(v)), 0.0) * dx2
+        return dev + ufl.derivative(psi_vol * dx_v, u, v)
 
     def mass_density(self, density: float):
         """ρ φ (kg/m³ of grid volume) at the Gauss points, for the inertia term."""

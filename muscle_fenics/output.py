@@ -127,7 +127,8 @@ class FiberWriter:
                                            [("line", fibers.fibers.segments)])
 
     def write(self, t: float, u_local: np.ndarray) -> None:
-        disp = self.fibers.lines.displacements(u_local)  # collective
+        lines = self.fibers.lines
+        disp = lines.positions(u_local) - lines.points  # collective
         if self.writer is None:
             return
         tension = self.fibers.last_tension

@@ -134,14 +134,15 @@ class SplitForm:
             dolfinx.fem.petsc.assemble_vector(b, part)
 
     def assemble_matrix(self, A: PETSc.Mat, bcs) -> None:
-        """A += Σ parts with BC rows/columns zeroed and 1 on their diagonal (not finalised).
-
-        DOLFINx inserts (not adds) the diagonal, so inserting it after every part is safe; a
-        flush separates the insert and add phases.
-        """
+        """A += Σ parts with the rows and columns of Dirichlet dofs zeroed and *nothing* on
+        their diagonal (not finalised): the caller adds the BC diagonal together with any other
+        diagonal term in one ``setDiagonal`` (DOLFINx's Python ``assemble_matrix`` inserts it
+        dof by dof after a flush, per part: 80 µs per call measured on 20 hexes, more than the
+        one-point volumetric kernel itself)."""
         for part in self.parts:
-            dolfinx.fem.petsc.assemble_matrix(A, part, bcs, diagonal=1.0)
-            A.assemble(PETSc.Mat.AssemblyType.FLUSH)
+            dolfinx.cpp.fem.petsc.assemble_matrix(
+                A, part, dolfinx.cpp.fem.pack_constants(part),
+                dolfinx.cpp.fem.pack_coefficients(part), bcs)
 
     def apply_lifting(self, b: PETSc.Vec, bcs, x0: PETSc.Vec, scale: float) -> None:
         for part in self.parts:

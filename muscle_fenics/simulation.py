@@ -16,6 +16,7 @@ from pathlib import Path
 
 import dolfinx
 import numpy as np
+import ufl
 
 from muscle_fenics import architecture as arch
 from muscle_fenics.activation import Activation, make_activation
@@ -327,7 +328,8 @@ def build(scene: Scene, comm=None) -> Simulation:
     solver = scene.solver
     dynamic = solver.scheme != Scheme.QUASISTATIC
     physics = Physics(
-        u=u, energy=energy, bcs=boundary.bcs, update=boundary.update,
+        u=u, energy=energy, internal_force=matrix.internal_force(u, ufl.TestFunction(V)),
+        bcs=boundary.bcs, update=boundary.update,
         mass_density=matrix.mass_density(scene.materials.density) if dynamic else None,
         loads=loads, external_energy=boundary.external_energy(), vector_terms=vector_terms,
     )

@@ -75,6 +75,9 @@ class Physics:
     vector_terms: list = field(default_factory=list)
     loads: list = field(default_factory=list)
     external_energy: typing.Any = None
+    internal_force: typing.Any = None
+    """∂Π_int/∂u as a UFL form in the test function of u's space (None: ``ufl.derivative`` of
+    ``energy``); must equal that derivative (a faster closed form)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,7 +128,11 @@ class Stepper:
         self.u_n = dolfinx.fem.Function(V, name="u_n")
         self.v_n = dolfinx.fem.Function(V, name="v_n")
         self.dt = dolfinx.fem.Constant(mesh, float(dt))
-        f_int = ufl.derivative(physics.energy, u, v)
+        if physics.internal_force is None:
+            f_int = ufl.derivative(physics.energy, u, v)
+        else:
+            f_int = ufl.replace(physics.internal_force,
+                                {physics.internal_force.arguments()[0]: v})
         residual = f_int
         if physics.external_energy is not None:
             residual = residual - ufl.derivative(physics.external_energy, u, v)
@@ -139,7 +146,6 @@ class Stepper:
             mass.assemble_vector(self.mass)
             self.mass.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
             self.mass.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
-            self._bc_mask = self._bc_owned_mask(V, physics.bcs)
             rate = (u - self.u_n) / self.dt
             if options.rayleigh_stiffness > 0:
                 # β K(u) u̇: the directional derivative of f_int along a placeholder, then the
@@ -149,6 +155,7 @@ class Stepper:
                 residual += options.rayleigh_stiffness * ufl.replace(damping, {w: rate})
         else:
             self.mass = None
+        self._bc_mask = self._bc_owned_mask(V, physics.bcs)
         jacobian = ufl.derivative(residual, u, du)
         self.R = mp.SplitForm(residual)
         self.Jf = mp.SplitForm(jacobian)
@@ -176,6 +183,7 @@ class Stepper:
         self.total_newton = 0
         self.total_ksp = 0
         self._residual_norms: list[float] = []
+        self._diagonal_vec = None
 
     def _create_matrix(self):
         """The Jacobian matrix: the FEM pattern extended by the embedded terms' node pairs."""
@@ -264,11 +272,17 @@ class Stepper:
         accel = (du - h * self.v_n.x.array[:n]) / h**2
         b.array[:] += self.mass.array * (accel + alpha * du / h)
 
-    def _lumped_diagonal(self):
-        """M (1/h² + α/h), zero on constrained rows (they keep the identity)."""
-        h = float(self.dt.value)
-        d = self.mass.copy()
-        d.array[:] *= (1.0 / h**2 + self.options.rayleigh_mass / h) * self._bc_mask
+    def _diagonal(self):
+        """What the Jacobian's diagonal receives on top of the assembled forms: 1 on the
+        constrained rows (their identity) and the lumped M (1/h² + α/h) on the free ones."""
+        if self._diagonal_vec is None:
+            self._diagonal_vec = dolfinx.fem.petsc.create_vector(self.R.parts[0])
+        d = self._diagonal_vec
+        d.array[:] = 1.0 - self._bc_mask
+        if self.mass is not None:
+            h = float(self.dt.value)
+            d.array[:] += (1.0 / h**2 + self.options.rayleigh_mass / h) * self._bc_mask \
+                * self.mass.array
         return d
 
     @classmethod
@@ -287,9 +301,8 @@ class Stepper:
             for term in self.jacobian_terms:
                 term.add_jacobian(A, state)
         A.assemble()
-        if self.mass is not None:
-            A.setDiagonal(self._lumped_diagonal(), addv=mp.ADD)
-            A.assemble()
+        A.setDiagonal(self._diagonal(), addv=mp.ADD)
+        A.assemble()
 
     # -------------------------------------------------------------- stepping
     def internal_force(self) -> np.ndarray:

@@ -84,3 +84,58 @@ def test_reduced_integration_does_not_lock():
     assert abs(reduced[0] - fine) / fine < 0.25
     assert full[0] / fine > 100 and full[1] / fine > 10
     assert full[1] < full[0]  # the penalty result only creeps down as the grid is refined
+
+
+def test_closed_form_stress_equals_the_energy_derivative(comm):
+    """The residual the stepper assembles (closed-form deviatoric stress) is ∂Π/∂u of the
+    energy, and so is its Jacobian, on the two-tissue muscle grid with partial fractions, at
+    a random finite deformation (|∇u| ≈ 0.1)."""
+    import tomllib
+
+    import dolfinx.fem.petsc
+    from conftest import SCENES
+
+    from muscle_fenics.matrix import Matrix
+    from muscle_fenics.petsc import ADD, REVERSE
+    from muscle_fenics.scene import scene_from_dict
+    from muscle_fenics.simulation import build
+
+    path = SCENES / "muscle.toml"
+    sim = build(scene_from_dict(tomllib.loads(path.read_text()), path), comm)
+    V = sim.u.function_space
+    matrix = Matrix(sim.grid, LAWS, sim.scene.grid.volumetric)
+    u = dolfinx.fem.Function(V)
+    u.interpolate(lambda X: np.stack([0.1 * X[1] + 2 * X[0] ** 2, -0.08 * X[2] + X[0] * X[1],
+                                      0.05 * X[0] - 3 * X[2] ** 2]))  # X ~ 0.1 m
+    v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
+    closed = matrix.internal_force(u, v)
+    derived = ufl.derivative(matrix.energy(u), u, v)
+    vectors = []
+    for form in (closed, derived):
+        b = dolfinx.fem.petsc.create_vector(dolfinx.fem.form(form))
+        for part in _split(form):
+            dolfinx.fem.petsc.assemble_vector(b, part)
+        b.ghostUpdate(addv=ADD, mode=REVERSE)
+        vectors.append(b)
+    scale = vectors[1].norm()
+    assert scale > 0
+    vectors[0].axpy(-1.0, vectors[1])
+    assert vectors[0].norm() < 1e-12 * scale
+    matrices = []
+    for form in (closed, derived):
+        J = ufl.derivative(form, u, du)
+        A = dolfinx.fem.petsc.create_matrix(_split(J)[0])
+        for part in _split(J):
+            dolfinx.fem.petsc.assemble_matrix(A, part)
+            A.assemble(A.AssemblyType.FLUSH)
+        A.assemble()
+        matrices.append(A)
+    scale = matrices[1].norm()
+    matrices[0].axpy(-1.0, matrices[1])
+    assert matrices[0].norm() < 1e-11 * scale
+
+
+def _split(form):
+    from muscle_fenics.petsc import SplitForm
+
+    return SplitForm(form).parts
