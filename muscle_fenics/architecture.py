@@ -24,6 +24,13 @@ area sets the fiber count, as in the paper):
   strip u ∈ [δ, 1];
 - ``bipennate``: two mirrored halves, from the outer faces w = 0 and w = 1 (u ∈ [0, 1 − δ]) to
   the central aponeurosis w = ½ (u ∈ [δ, 1]); insertion: that central sheet.
+
+The aponeuroses (:func:`aponeurosis_sheets`) are those template faces where fibers start and
+end, triangulated on an n_u × n_v grid in (u, v) and morphed like the fibers: pennate has the
+origin sheet w = 0 (u ∈ [0, 1 − δ]) and the insertion sheet w = 1 (u ∈ [δ, 1]); bipennate the
+two outer origin sheets and the central insertion sheet; parallel fibers insert into the
+tendons directly and have none. Each sheet reaches the belly end (u = 0 or 1) on its side, where
+it meets its tendon.
 """
 
 from __future__ import annotations
@@ -218,3 +225,30 @@ def make_fibers(arch: Architecture, n_fibers: int, n_segments: int, morph: Morph
     control, weights = template_fibers(arch, n_fibers)
     dense = morph(rational_bezier(control, weights, np.linspace(0, 1, 8 * n_segments + 1)))
     return polylines(resample(dense, n_segments))
+
+
+# ------------------------------------------------------------------ aponeuroses
+def aponeurosis_faces(arch: Architecture) -> list[tuple[str, tuple[float, float], float]]:
+    """(name, (u0, u1), w) of the architecture's aponeurosis faces in template space."""
+    d = PENNATION_SHIFT
+    if arch == Architecture.PENNATE:
+        return [("origin", (0.0, 1.0 - d), 0.0), ("insertion", (d, 1.0), 1.0)]
+    if arch == Architecture.BIPENNATE:
+        return [("origin_a", (0.0, 1.0 - d), 0.0), ("origin_b", (0.0, 1.0 - d), 1.0),
+                ("insertion", (d, 1.0), 0.5)]
+    return []
+
+
+def aponeurosis_sheets(arch: Architecture, morph: Morph, n_u: int, n_v: int):
+    """The morphed aponeuroses as triangle meshes: list of (name, points (n, 3), triangles)."""
+    out = []
+    for name, (u0, u1), w in aponeurosis_faces(arch):
+        U, V = np.meshgrid(np.linspace(u0, u1, n_u + 1), np.linspace(0.0, 1.0, n_v + 1),
+                           indexing="ij")
+        pts = morph(np.stack([U, V, np.full_like(U, w)], -1)).reshape(-1, 3)
+        idx = np.arange((n_u + 1) * (n_v + 1)).reshape(n_u + 1, n_v + 1)
+        a, b, c, e = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
+        tris = np.concatenate([np.stack([a, b, e], -1).reshape(-1, 3),
+                               np.stack([a, e, c], -1).reshape(-1, 3)])
+        out.append((name, pts, tris))
+    return out

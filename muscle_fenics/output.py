@@ -111,31 +111,32 @@ class FieldsWriter:
             self.xdmf = None
 
 
-class FiberWriter:
-    """fibers.xdmf: fiber polylines, point displacements and segment tensions over time."""
+class EmbeddedWriter:
+    """An embedded model's own mesh over time (rank 0 writes, meshio XDMF/XML): its points'
+    displacements and one cell value per element. fibers.xdmf: polylines with the segment
+    tension (N); membrane.xdmf: the aponeurosis triangles with their strain energy (J)."""
 
-    def __init__(self, path: Path, fibers, comm):
+    def __init__(self, path: Path, elements, cell_type: str, value_name: str, values, comm):
         import meshio.xdmf
 
-        self.fibers = fibers
-        self.rank = comm.rank
+        self.elements = elements
+        self.value_name = value_name
+        self.values = values  # () -> per-element array (collective-free)
         self.writer = None
-        if self.rank == 0:
+        if comm.rank == 0:
             self.writer = meshio.xdmf.TimeSeriesWriter(str(path), data_format="XML")
             self.writer.__enter__()
-            self.writer.write_points_cells(fibers.lines.points,
-                                           [("line", fibers.fibers.segments)])
+            self.writer.write_points_cells(elements.points, [(cell_type, elements.elements)])
 
     def write(self, t: float, u_local: np.ndarray) -> None:
-        lines = self.fibers.lines
-        disp = lines.positions(u_local) - lines.points  # collective
+        disp = self.elements.positions(u_local) - self.elements.points  # collective
         if self.writer is None:
             return
-        tension = self.fibers.last_tension
-        if not (np.all(np.isfinite(disp)) and np.all(np.isfinite(tension))):
-            raise ValueError(f"refusing to write non-finite fiber data at t = {t}")
+        values = np.asarray(self.values(), dtype=np.float64)
+        if not (np.all(np.isfinite(disp)) and np.all(np.isfinite(values))):
+            raise ValueError(f"refusing to write non-finite {self.value_name} data at t = {t}")
         self.writer.write_data(t, point_data={"displacement": disp},
-                               cell_data={"tension_N": [tension.copy()]})
+                               cell_data={self.value_name: [values.copy()]})
 
     def close(self) -> None:
         if self.writer is not None:

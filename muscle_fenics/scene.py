@@ -326,6 +326,20 @@ class TendonSpringsSection:
 
 
 @dataclass(frozen=True, slots=True)
+class MembraneSection:
+    """The aponeurosis: the architecture's sheets (pennate, bipennate) or a triangle file."""
+
+    enabled: bool = _key(False, "embed the aponeurosis membrane(s)")
+    youngs_modulus: float = _key(200e3, "Pa (the paper: 200 kPa)", _positive)
+    poisson_ratio: float = _key(0.3, "plane-stress Poisson ratio, in [0, 0.5)",
+                                lambda v: None if 0 <= v < 0.5 else "must be in [0, 0.5)")
+    thickness: float = _key(1e-3, "m (the paper: 1 mm)", _positive)
+    resolution: tuple[int, int] = _key((12, 6), "[n_u, n_v] triangle-grid cells per sheet",
+                                       lambda v: _cells_check(list(v)), length=2)
+    file: str | None = _key(None, "triangle-mesh file (meshio) instead of the template sheets")
+
+
+@dataclass(frozen=True, slots=True)
 class RampSection:
     t0: float = _key(0.0, "s", _non_negative)
     t1: float = _key(0.1, "s", _non_negative)
@@ -381,6 +395,7 @@ class Scene:
     boundary: BoundarySection = _key(BoundarySection(), "[boundary]")
     fibers: FibersSection = _key(FibersSection(), "[fibers]")
     tendon_springs: TendonSpringsSection = _key(TendonSpringsSection(), "[tendon_springs]")
+    membrane: MembraneSection = _key(MembraneSection(), "[membrane]")
     activation: ActivationSection = _key(ActivationSection(), "[activation]")
     solver: SolverSection = _key(SolverSection(), "[solver]")
     output: OutputSection = _key(OutputSection(), "[output]")
@@ -549,6 +564,15 @@ def _cross_checks(scene: Scene) -> None:
     if scene.tendon_springs.enabled and g.kind == GeometryKind.BOX:
         raise SceneError("tendon_springs.enabled", True,
                          "tendon springs need a muscle or surface geometry")
+    mem = scene.membrane
+    if mem.enabled and mem.file is None:
+        arch = scene.fibers.architecture
+        if arch is None or arch.value == "parallel":
+            raise SceneError("membrane.enabled", True,
+                             f"the {arch.value if arch else 'fiberless'} scene has no template "
+                             "aponeurosis (pennate, bipennate); give membrane.file")
+    if mem.file is not None and not scene.resolve(mem.file).is_file():
+        raise SceneError("membrane.file", mem.file, f"no such file ({scene.resolve(mem.file)})")
     if scene.model.kind == ModelKind.WIRE and scene.fibers.architecture is None:
         raise SceneError("model.kind", "wire",
                          "the wire model takes its F0 from [fibers] (set fibers.architecture)")

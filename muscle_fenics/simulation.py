@@ -21,12 +21,14 @@ import ufl
 from muscle_fenics import architecture as arch
 from muscle_fenics.activation import Activation, make_activation
 from muscle_fenics.boundary import Boundary
+from muscle_fenics.embedding import EmbeddingError
 from muscle_fenics.fibers import Fibers, TendonSprings
 from muscle_fenics.grid import Grid, Raster, rasterise
 from muscle_fenics.hill import HillLaw
 from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.matrix import Matrix
-from muscle_fenics.output import FiberWriter, FieldsWriter, ForcesWriter, write_summary
+from muscle_fenics.membrane import Membrane, MembraneLaw, TriangleMesh, merge
+from muscle_fenics.output import EmbeddedWriter, FieldsWriter, ForcesWriter, write_summary
 from muscle_fenics.scene import GeometryKind, Scene, SceneError, Scheme, Tissue
 from muscle_fenics.stepper import Physics, SolverOptions, StepFailure, Stepper
 from muscle_fenics.surface import Surface, load_surface
@@ -133,6 +135,27 @@ def hill_law(scene: Scene) -> HillLaw:
                    passive=f.passive)
 
 
+def make_membrane_sheet(scene: Scene, morph: arch.Morph | None) -> TriangleMesh:
+    """The aponeurosis: a triangle-mesh file (meshio, metres) or the architecture's template
+    sheets (:func:`muscle_fenics.architecture.aponeurosis_sheets`), merged into one mesh."""
+    m = scene.membrane
+    if m.file is not None:
+        import meshio
+
+        path = scene.resolve(m.file)
+        try:
+            data = meshio.read(path)
+        except Exception as exc:  # meshio raises many types
+            raise SceneError("membrane.file", m.file, f"cannot read it ({exc})") from None
+        tris = [c.data for c in data.cells if c.type == "triangle"]
+        if not tris:
+            raise SceneError("membrane.file", m.file, "has no triangles")
+        return TriangleMesh(np.asarray(data.points, dtype=np.float64)[:, :3],
+                            np.concatenate(tris).astype(np.int64))
+    sheets = arch.aponeurosis_sheets(scene.fibers.architecture, morph, *m.resolution)
+    return merge([TriangleMesh(p, t) for _, p, t in sheets])
+
+
 def make_tendon_springs(scene: Scene, surface: Surface,
                         morph: arch.Morph) -> tuple[arch.FiberSet, float]:
     """Straight springs along x through each tendon (seeds spread over its cross-section) and
@@ -164,6 +187,7 @@ class Simulation:
     activation: Activation
     fibers: Fibers | None = None
     plan: FiberPlan | None = None
+    membrane: Membrane | None = None
 
     @property
     def n_dofs(self) -> int:
@@ -187,15 +211,23 @@ class Simulation:
         times = np.linspace(0.0, solver.t_end, n_target + 1)
         forces = ForcesWriter(out / "forces.csv", comm)
         fields = FieldsWriter(out / "fields.xdmf", self.grid, self.u)
-        fiber_out = FiberWriter(out / "fibers.xdmf", self.fibers, comm) if self.fibers else None
+        embedded_out = []
+        if self.fibers:
+            fib = self.fibers
+            embedded_out.append(EmbeddedWriter(out / "fibers.xdmf", fib.lines, "line",
+                                               "tension_N", lambda: fib.last_tension, comm))
+        if self.membrane:
+            mem = self.membrane
+            embedded_out.append(EmbeddedWriter(out / "membrane.xdmf", mem.elements, "triangle",
+                                               "strain_energy_J", mem.last_energy, comm))
         summary = self._summary_base()
         peak, final, n_steps, status, message = 0.0, 0.0, 0, "ok", ""
         bar = _progress(n_target, progress and comm.rank == 0)
         t_start = time.perf_counter()
         try:
             fields.write(0.0)
-            if fiber_out:
-                fiber_out.write(0.0, self.u.x.array)
+            for w in embedded_out:
+                w.write(0.0, self.u.x.array)
             for k in range(n_target):
                 reports = self.stepper.advance(float(times[k]), float(times[k + 1]))
                 for rep in reports:
@@ -212,8 +244,8 @@ class Simulation:
                 every = scene.output.fields_every
                 if every and ((k + 1) % every == 0 or k + 1 == n_target):
                     fields.write(float(times[k + 1]))
-                    if fiber_out:
-                        fiber_out.write(float(times[k + 1]), self.u.x.array)
+                    for w in embedded_out:
+                        w.write(float(times[k + 1]), self.u.x.array)
                 if bar:
                     bar.update(1)
         except StepFailure as exc:
@@ -228,8 +260,8 @@ class Simulation:
                 bar.close()
             forces.close()
             fields.close()
-            if fiber_out:
-                fiber_out.close()
+            for w in embedded_out:
+                w.close()
             summary.update(
                 n_steps=n_steps, wall_s=wall, steps_per_s=n_steps / wall if wall > 0 else 0.0,
                 newton_iterations=self.stepper.total_newton,
@@ -321,6 +353,20 @@ def build(scene: Scene, comm=None) -> Simulation:
         vector_terms.append(TendonSprings(V, springs, scene.tendon_springs.youngs_modulus,
                                           area))
         models.append("tendon_springs")
+    membrane = None
+    if scene.membrane.enabled:
+        m = scene.membrane
+        law = MembraneLaw(m.youngs_modulus, m.poisson_ratio, m.thickness)
+        try:
+            membrane = Membrane(V, make_membrane_sheet(scene, morph), law)
+        except EmbeddingError as exc:
+            raise SceneError("membrane.file" if m.file else "membrane.enabled",
+                             m.file or True, str(exc)) from None
+        except ValueError as exc:  # degenerate triangles
+            raise SceneError("membrane.file" if m.file else "membrane.resolution",
+                             m.file or list(m.resolution), str(exc)) from None
+        vector_terms.append(membrane)
+        models.append("membrane")
     loads = []
     if boundary.has_point_loads:
         loads.append(_PointLoads(boundary))
@@ -348,7 +394,7 @@ def build(scene: Scene, comm=None) -> Simulation:
     stepper = Stepper(physics, options, solver.dt)
     boundary.update(0.0)
     return Simulation(scene, surface, grid, u, boundary, stepper, models,
-                      time.perf_counter() - t0, activation, fibers, plan)
+                      time.perf_counter() - t0, activation, fibers, plan, membrane)
 
 
 class _PointLoads:

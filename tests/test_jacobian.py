@@ -1,5 +1,6 @@
 """The assembled SNES Jacobian against central finite differences of the SNES residual, for
-every scheme (matrix, lumped inertia, Rayleigh damping, loads, Dirichlet rows)."""
+every scheme (matrix, lumped inertia, Rayleigh damping, loads, Dirichlet rows, fibers, tendon
+springs, membrane)."""
 
 from __future__ import annotations
 
@@ -22,8 +23,10 @@ FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
     ("bipennate", ["solver.scheme=newton", *FIBERS]),
     ("pennate", ["solver.scheme=linearized", "fibers.force_velocity=paper", "solver.dt=0.1",
                  *FIBERS]),
+    ("bipennate", ["solver.scheme=newton", "membrane.enabled=true",
+                   "membrane.youngs_modulus=2e8", *FIBERS]),
 ], ids=["quasistatic", "newton-rayleigh", "linearized-full", "parallel-quasistatic",
-        "bipennate-newton", "pennate-paper-fv"])
+        "bipennate-newton", "pennate-paper-fv", "bipennate-membrane"])
 def test_jacobian_matches_central_differences(scene, overrides):
     sim = build(load_scene(SCENES / f"{scene}.toml", overrides))
     st = sim.stepper

@@ -1,0 +1,268 @@
+"""Elements whose vertices are embedded in the grid: the one mechanism behind fibers, tendon
+springs and aponeurosis membranes.
+
+An element has m vertices (segments m = 2, triangles m = 3), each a point embedded in a hex
+(:class:`muscle_fenics.embedding.Embedding`, x_a = Σ_i N_a,i x_i). A model evaluates, from the
+vertex positions, its vertex forces r_a (3,) and tangents K_ab = ∂r_a/∂x_b (3×3); they go to
+the grid as
+
+    R_i += Σ_a N_a,i r_a,                     (Jᵀ r)
+    A_ij += Σ_{a,b} N_a,i N_b,j K_ab          (Jᵀ K J)
+
+for the nodes i, j of the vertices' hexes. Per element the nodes of its vertices are merged
+first (a triangle inside one hex touches 8 × 8 node pairs, not 9 × 64), so the weights
+G_a,i G_b,j from vertex-pair tangents to node-pair blocks form a sparse matrix S built once: a
+Jacobian update is one compiled product S·K and one ``setValuesBlockedIJV`` call with global
+indices. Where the vertex tangents have the form K_ab = s_a s_b K (a two-node line element,
+s = (−1, +1)), S acts on one K per element with weights g_i g_j, g = Σ_a s_a G_a ("collapsed":
+4× fewer weights).
+
+MPI: every rank knows all vertex positions (one allreduce of the owned points' J u) and
+evaluates all elements identically; each rank adds Jᵀ r for the vertices it owns, and the
+Jacobian blocks of the elements whose first vertex it owns. Rows and columns of Dirichlet dofs
+are masked out (the stepper puts 1 on their diagonal). The node pairs extend the FEM sparsity
+pattern once (serially all of them; under MPI those whose column is not on the rank are
+allocated by PETSc at the first assembly).
+
+The loops are numba-compiled (``cache=True``); measured on the bipennate scene (150 × 20
+segments, 20 hexes) S·K takes 0.4 ms against 1.0 ms for scipy's sparse product.
+"""
+
+from __future__ import annotations
+
+import typing
+
+import numba
+import numpy as np
+import scipy.sparse
+from mpi4py import MPI
+
+from muscle_fenics.embedding import Embedding
+from muscle_fenics.petsc import ADD
+from muscle_fenics.state import StepState
+
+
+@numba.njit(cache=True)
+def _gather(out, rows, N, dofs, u3):
+    """out[rows[r]] += Σ_k N[r, k] u3[dofs[r, k]]: J u for the owned points."""
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        for k in range(8):
+            w = N[r, k]
+            d = dofs[r, k]
+            out[i, 0] += w * u3[d, 0]
+            out[i, 1] += w * u3[d, 1]
+            out[i, 2] += w * u3[d, 2]
+
+
+@numba.njit(cache=True)
+def _csr_gather(indptr, indices, data, X, out):
+    """out[r] += Σ_j data[j] X[indices[j]] over CSR row r, X and out (·, 3): each row sums in
+    registers (a scatter into the few nodes of a coarse grid serialises on its stores: 4×
+    slower, measured)."""
+    for r in range(indptr.shape[0] - 1):
+        a0 = a1 = a2 = 0.0
+        for j in range(indptr[r], indptr[r + 1]):
+            w = data[j]
+            c = indices[j]
+            a0 += w * X[c, 0]
+            a1 += w * X[c, 1]
+            a2 += w * X[c, 2]
+        out[r, 0] += a0
+        out[r, 1] += a1
+        out[r, 2] += a2
+
+
+@numba.njit(cache=True)
+def _block_values(indptr, col, weight, K, mask):
+    """values[b] = mask[b] ∘ Σ_j weight[j] K[col[j]] for the node-pair blocks b (CSR rows);
+    K and mask flattened to 9 per column/block (scalar accumulators: 2.7× faster than a 3×3
+    temporary, measured)."""
+    n = indptr.shape[0] - 1
+    values = np.empty((n, 9))
+    for b in range(n):
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = 0.0
+        for j in range(indptr[b], indptr[b + 1]):
+            w = weight[j]
+            s = col[j]
+            a0 += w * K[s, 0]
+            a1 += w * K[s, 1]
+            a2 += w * K[s, 2]
+            a3 += w * K[s, 3]
+            a4 += w * K[s, 4]
+            a5 += w * K[s, 5]
+            a6 += w * K[s, 6]
+            a7 += w * K[s, 7]
+            a8 += w * K[s, 8]
+        m = mask[b]
+        values[b, 0] = a0 * m[0]
+        values[b, 1] = a1 * m[1]
+        values[b, 2] = a2 * m[2]
+        values[b, 3] = a3 * m[3]
+        values[b, 4] = a4 * m[4]
+        values[b, 5] = a5 * m[5]
+        values[b, 6] = a6 * m[6]
+        values[b, 7] = a7 * m[7]
+        values[b, 8] = a8 * m[8]
+    return values
+
+
+class EmbeddedElements:
+    """m-vertex elements on embedded points; models supply vertex forces and tangents.
+
+    ``collapse_signs``: for line elements, the vertex signs s (K_ab = s_a s_b K, one K per
+    element); None for general elements (K_ab given per vertex pair).
+    """
+
+    def __init__(self, V, points: np.ndarray, elements: np.ndarray, what: str,
+                 collapse_signs: tuple[float, ...] | None = None):
+        self.V = V
+        self.comm = V.mesh.comm
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.elements = np.ascontiguousarray(elements, dtype=np.int64)
+        if self.elements.ndim != 2 or len(self.elements) == 0:
+            raise ValueError(f"no {what} elements")
+        self.collapse_signs = collapse_signs
+        self.emb = Embedding(V, self.points, what=what)
+        n = len(self.points)
+        imap = V.dofmap.index_map
+        # every point's 8 global node indices and shape values, known on every rank
+        dofs = np.zeros((n, 8), dtype=np.int64)
+        shape = np.zeros((n, 8))
+        dofs[self.emb.owned] = imap.local_to_global(self.emb.dofs.ravel()).reshape(-1, 8)
+        shape[self.emb.owned] = self.emb.N
+        self.point_dofs = self.comm.allreduce(dofs, op=MPI.SUM)
+        self.point_shape = self.comm.allreduce(shape, op=MPI.SUM)
+        self.owned_mask = np.zeros(n, dtype=bool)
+        self.owned_mask[self.emb.owned] = True
+        self.row_of_point = np.full(n, -1, dtype=np.int64)
+        self.row_of_point[self.emb.owned] = np.arange(len(self.emb.owned))
+        self._N = np.ascontiguousarray(self.emb.N, dtype=np.float64)
+        self._dofs = np.ascontiguousarray(self.emb.dofs, dtype=np.int64)
+        self._owned = np.ascontiguousarray(self.emb.owned, dtype=np.int64)
+        self._jacobian_map = None
+        self._previous = None
+        # residual path, two CSR gathers: element-vertex forces → owned points → local nodes
+        m_v = self.elements.shape[1]
+        row = self.row_of_point[self.elements]  # (e, m)
+        ev = np.flatnonzero(row.ravel() >= 0)
+        if collapse_signs is None:
+            cols, vals = ev, np.ones(len(ev))
+        else:
+            cols = ev // m_v
+            vals = np.asarray(collapse_signs, dtype=np.float64)[ev % m_v]
+        n_cols = len(self.elements) * (m_v if collapse_signs is None else 1)
+        self._vertex_to_point = scipy.sparse.csr_matrix(
+            (vals, (row.ravel()[ev], cols)), shape=(len(self._owned), n_cols))
+        n_local_nodes = imap.size_local + imap.num_ghosts
+        self._point_to_node = scipy.sparse.csr_matrix(
+            (self._N.ravel(), (self._dofs.ravel(), np.repeat(np.arange(len(self._owned)), 8))),
+            shape=(n_local_nodes, len(self._owned)))
+
+    # ------------------------------------------------------------------ kinematics
+    def positions(self, u_local: np.ndarray) -> np.ndarray:
+        """x = X + J u for every point, (n, 3), on every rank (collective under MPI)."""
+        if self.comm.size == 1:
+            out = self.points.copy()
+            _gather(out, self._owned, self._N, self._dofs, u_local.reshape(-1, 3))
+            return out
+        out = np.zeros((len(self.points), 3))
+        _gather(out, self._owned, self._N, self._dofs, u_local.reshape(-1, 3))
+        return self.points + self.comm.allreduce(out, op=MPI.SUM)
+
+    def previous_positions(self, state: StepState) -> np.ndarray:
+        """Positions at u_n, computed once per step attempt ((t, Δt) fixed)."""
+        key = (state.t, state.dt)
+        if self._previous is None or self._previous[0] != key:
+            self._previous = (key, self.positions(state.u_n))
+        return self._previous[1]
+
+    # ------------------------------------------------------------------ residual
+    def add_vertex_forces(self, b_local: np.ndarray, r: np.ndarray) -> None:
+        """b += Jᵀ r for the owned vertices; r is (elements, m, 3), or (elements, 3) when
+        collapsed (r_a = s_a r)."""
+        r = np.ascontiguousarray(r, dtype=np.float64).reshape(-1, 3)
+        V2P, P2N = self._vertex_to_point, self._point_to_node
+        f = np.zeros((V2P.shape[0], 3))
+        _csr_gather(V2P.indptr, V2P.indices, V2P.data, r, f)
+        _csr_gather(P2N.indptr, P2N.indices, P2N.data, f, b_local.reshape(-1, 3))
+
+    # ------------------------------------------------------------------ Jacobian
+    def node_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) global node indices of every block this rank writes."""
+        m = self._map()
+        return m["rows"], m["cols"]
+
+    def _map(self):
+        if self._jacobian_map is not None:
+            return self._jacobian_map
+        el_all = self.elements
+        n_el, m_v = el_all.shape
+        mine = np.flatnonzero(self.owned_mask[el_all[:, 0]])
+        n_nodes = self.V.dofmap.index_map.size_global
+        el = el_all[mine]
+        nodes = self.point_dofs[el].reshape(len(mine), 8 * m_v)
+        shape = self.point_shape[el]  # (e, m, 8)
+        # merge each element's nodes: (element, node) keys → merged index
+        el_of = np.repeat(np.arange(len(mine)), 8 * m_v)
+        key, inv = np.unique(el_of * n_nodes + nodes.ravel(), return_inverse=True)
+        inv = inv.reshape(len(mine), m_v, 8)
+        el_m, node_m = key // n_nodes, key % n_nodes
+        counts = np.bincount(el_m, minlength=len(mine))
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        # G[a, merged node] per element, flattened over merged keys: (keys, m)
+        G = np.zeros((len(key), m_v))
+        for a in range(m_v):
+            np.add.at(G[:, a], inv[:, a, :].ravel(), shape[:, a, :].ravel())
+        if self.collapse_signs is not None:
+            G = G @ np.asarray(self.collapse_signs, dtype=np.float64)[:, None]  # (keys, 1)
+        n_w = G.shape[1]  # 1 (collapsed) or m
+        rows_l, cols_l, w_l, col_l = [], [], [], []
+        for k in np.unique(counts):
+            group = np.flatnonzero(counts == k)
+            idx = starts[group][:, None] + np.arange(k)[None, :]  # (g, k)
+            nd, gw = node_m[idx], G[idx]  # (g, k), (g, k, n_w)
+            rows_l.append(np.broadcast_to(nd[:, :, None, None, None],
+                                          (len(group), k, k, n_w, n_w)).reshape(-1))
+            cols_l.append(np.broadcast_to(nd[:, None, :, None, None],
+                                          (len(group), k, k, n_w, n_w)).reshape(-1))
+            w_l.append((gw[:, :, None, :, None] * gw[:, None, :, None, :]).reshape(-1))
+            column = mine[group][:, None, None] * n_w * n_w + \
+                np.arange(n_w * n_w).reshape(1, n_w, n_w)
+            col_l.append(np.broadcast_to(column[:, None, None, :, :],
+                                         (len(group), k, k, n_w, n_w)).reshape(-1))
+        rows, cols = np.concatenate(rows_l), np.concatenate(cols_l)
+        w, col = np.concatenate(w_l), np.concatenate(col_l)
+        keep = w != 0.0
+        rows, cols, w, col = rows[keep], cols[keep], w[keep], col[keep]
+        unique, inverse = np.unique(rows * n_nodes + cols, return_inverse=True)
+        S = scipy.sparse.csr_matrix((w, (inverse.reshape(-1), col)),
+                                    shape=(len(unique), n_el * n_w * n_w))
+        urows, ucols = unique // n_nodes, unique % n_nodes
+        row_ids, ncol = np.unique(urows, return_counts=True)
+        indptr = np.concatenate([[0], np.cumsum(ncol)]).astype(np.int32)
+        self._jacobian_map = {
+            "S": S, "rows": urows, "cols": ucols, "rowmap": row_ids.astype(np.int32),
+            "indptr": indptr, "indices": ucols.astype(np.int32),
+            "mask": np.ones((len(unique), 9)),
+        }
+        return self._jacobian_map
+
+    def set_dirichlet_mask(self, constrained_global: typing.Callable[[np.ndarray], np.ndarray]):
+        """Zero rows/columns of constrained dofs: ``constrained_global(nodes)`` -> (n, 3) bool."""
+        m = self._map()
+        rc = constrained_global(m["rows"])
+        cc = constrained_global(m["cols"])
+        m["mask"] = ((~rc)[:, :, None] * (~cc)[:, None, :]).reshape(-1, 9).astype(np.float64)
+
+    def add_tangents(self, A, K: np.ndarray) -> None:
+        """A += Jᵀ K J (global indices, ADD; A is not assembled here). K is (elements, 3, 3)
+        when collapsed, else (elements, m, m, 3, 3) with K[e, a, b] = ∂r_a/∂x_b."""
+        m = self._map()
+        S = m["S"]
+        values = _block_values(S.indptr, S.indices, S.data,
+                               np.ascontiguousarray(K, dtype=np.float64).reshape(-1, 9),
+                               m["mask"])
+        # petsc4py's blocked IJV takes each 3×3 block's values contiguously (row-major)
+        A.setValuesBlockedIJV(m["indptr"], m["indices"], values.reshape(-1),
+                              addv=ADD, rowmap=m["rowmap"])
