@@ -252,3 +252,114 @@ def aponeurosis_sheets(arch: Architecture, morph: Morph, n_u: int, n_v: int):
                                np.stack([a, e, c], -1).reshape(-1, 3)])
         out.append((name, pts, tris))
     return out
+
+
+# ------------------------------------------------------------------ continuum fiber field
+# The reference model sees the fibers as a continuum: at any point X a unit direction a0 and a
+# fiber density n_A (fibers per unit reference area normal to a0). Every architecture is a
+# family of curves X(s1, s2, t) (seed s, parameter t) whose N seeds are spread with uniform
+# density ρ_s over a seed domain; with the Jacobian J = ∂X/∂(s1, s2, t), the fibers crossing a
+# small area dA⊥ normal to them come from the seed area dA⊥ |det J| / |X_t|, so
+#
+#     a0 = X_t / |X_t|,      n_A = ρ_s |X_t| / |det J|,
+#
+# and ∫ n_A (a0 · n) dA over any surface every fiber crosses once is N. The template curves are
+# affine in the seed (p_i = base(s) + o_i, one rational Bézier offset curve O(t)), which makes
+# the inverse X → (s, t) explicit: the morph is inverted in closed form, t from the monotone
+# w-offset, s from the rest.
+
+def morph_inverse(morph: Morph, X: np.ndarray) -> np.ndarray:
+    """Template coordinates (u, v, w) of physical points (n, 3); NaN where outside the morphed
+    cuboid (beyond the belly ends or the margin radius)."""
+    X = np.asarray(X, dtype=np.float64)
+    u = (X[:, 0] - morph.x_a) / (morph.x_b - morph.x_a)
+    s = morph.margin * morph.radius(X[:, 0])
+    d = np.stack([X[:, 1] / s, X[:, 2] / s], axis=1)
+    inside = (u >= 0) & (u <= 1) & (np.einsum("ij,ij->i", d, d) <= 1.0)
+    vw = disk_to_square(np.where(inside[:, None], d, 0.0))
+    out = np.column_stack([u, vw])
+    out[~inside] = np.nan
+    return out
+
+
+def _families(arch: Architecture, n_fibers: int):
+    """(base w, offset curve control points (3, 3), weights, share of the fibers) per family of
+    the pennate architectures: template point = (u0, v, w_base) + O(t)."""
+    d = PENNATION_SHIFT
+    weights = np.array([1.0, MIDDLE_WEIGHT, 1.0])
+    if arch == Architecture.PENNATE:
+        o = np.array([[0.0, 0.0, 0.0], [d / 2 - BOW, 0.0, 0.5], [d, 0.0, 1.0]])
+        return [(0.0, o, weights, n_fibers)]
+    half = n_fibers // 2
+    fams = []
+    for n_side, w_outer in ((n_fibers - half, 0.0), (half, 1.0)):
+        dw = 0.5 - w_outer
+        o = np.array([[0.0, 0.0, 0.0], [d / 2 - BOW, 0.0, dw / 2], [d, 0.0, dw]])
+        fams.append((w_outer, o, weights, n_side))
+    return fams
+
+
+def _offset(o, weights, t):
+    return rational_bezier(o[None], weights[None], np.atleast_1d(t))[0]  # (m, 3)
+
+
+def fiber_field(arch: Architecture, morph: Morph, n_fibers: int, X: np.ndarray,
+                eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """(a0 (n, 3), n_A (n,)) at physical points X (n, 3); n_A = 0 where no fiber passes."""
+    X = np.asarray(X, dtype=np.float64)
+    n = len(X)
+    uvw = morph_inverse(morph, X)
+    a0 = np.zeros((n, 3))
+    a0[:, 0] = 1.0
+    density = np.zeros(n)
+    ok = ~np.isnan(uvw[:, 0])
+    if arch == Architecture.PARALLEL:
+        # seeds uniform on the unit disk (sunflower), ρ_s = N / π; X(d1, d2, t)
+        idx = np.flatnonzero(ok)
+        dsk = square_to_disk(uvw[idx, 1], uvw[idx, 2])
+        params = np.column_stack([dsk, uvw[idx, 0]])
+
+        def forward(p):
+            return morph(np.column_stack([p[:, 2], disk_to_square(p[:, :2])]))
+
+        _fill(a0, density, idx, params, forward, n_fibers / np.pi, eps)
+        return a0, density
+    for w_base, o, weights, n_side in _families(arch, n_fibers):
+        ts = np.linspace(0.0, 1.0, 2001)
+        O = _offset(o, weights, ts)  # O_w monotone in t
+        dw = O[-1, 2]
+        rel = (uvw[:, 2] - w_base) / dw if dw != 0 else np.zeros(n)
+        t = np.interp(np.where(ok, rel, -1.0), O[:, 2] / dw, ts)
+        for _ in range(3):  # polish t by Newton on O_w(t) = w − w_base
+            f = _offset(o, weights, t)[:, 2] - (uvw[:, 2] - w_base)
+            df = (_offset(o, weights, t + 1e-7)[:, 2] - _offset(o, weights, t - 1e-7)[:, 2]) / 2e-7
+            t = np.where(ok, t - np.nan_to_num(f / df), t)
+        Ot = _offset(o, weights, t)
+        u0 = uvw[:, 0] - Ot[:, 0]
+        v = uvw[:, 1] - Ot[:, 1]
+        mine = ok & (rel >= 0) & (rel <= 1) & (u0 >= 0) & (u0 <= 1 - PENNATION_SHIFT) & \
+            (v >= 0) & (v <= 1)
+        idx = np.flatnonzero(mine)
+        params = np.column_stack([u0[idx], v[idx], t[idx]])
+
+        def forward(p, o=o, weights=weights, w_base=w_base):
+            base = np.column_stack([p[:, 0], p[:, 1], np.full(len(p), w_base)])
+            return morph(base + _offset(o, weights, p[:, 2]))
+
+        _fill(a0, density, idx, params, forward, n_side / (1 - PENNATION_SHIFT), eps)
+    return a0, density
+
+
+def _fill(a0, density, idx, params, forward, rho_s, eps):
+    """a0 and n_A = ρ_s |X_t| / |det J| at idx from central differences of X(s1, s2, t)."""
+    if len(idx) == 0:
+        return
+    J = np.empty((len(idx), 3, 3))
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = eps
+        J[:, :, k] = (forward(params + d) - forward(params - d)) / (2 * eps)
+    Xt = J[:, :, 2]
+    norm = np.linalg.norm(Xt, axis=1)
+    a0[idx] = Xt / norm[:, None]
+    density[idx] += rho_s * norm / np.abs(np.linalg.det(J))

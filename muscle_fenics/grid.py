@@ -190,6 +190,8 @@ class Grid:
     ``phi_cell[t]``: DG0 function of its cell mean (the one-point volumetric integral).
     """
 
+    reference_centroid = np.array([[0.5, 0.5, 0.5]])
+
     def __init__(self, comm, raster: Raster):
         import dolfinx
         import ufl

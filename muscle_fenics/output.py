@@ -78,6 +78,10 @@ class FieldsWriter:
 
         mesh = grid.mesh
         self.u = u
+        self.u_out = u  # XDMF takes the mesh's own degree: higher degrees are interpolated
+        if u.function_space.ufl_element().degree() != 1:
+            self.u_out = dolfinx.fem.Function(
+                dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", 1)), name="displacement")
         self.xdmf = dolfinx.io.XDMFFile(mesh.comm, str(path), "w")
         self.xdmf.write_mesh(mesh)
         fraction = dolfinx.fem.Function(grid.DG0, name="volume_fraction")
@@ -85,13 +89,13 @@ class FieldsWriter:
         self.xdmf.write_function(fraction, 0.0)
         self.strain = dolfinx.fem.Function(grid.DG0, name="max_principal_green_lagrange_strain")
         F = ufl.Identity(3) + ufl.grad(u)
-        self._F = dolfinx.fem.Expression(F, np.array([[0.5, 0.5, 0.5]]))
+        self._F = dolfinx.fem.Expression(F, grid.reference_centroid)
         imap = mesh.topology.index_map(3)
         self._cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
         self._dofs = grid.DG0.dofmap.list.array[: len(self._cells)]
 
     def max_principal_strain(self) -> np.ndarray:
-        """Largest eigenvalue of E = ½(FᵀF − I) at each local hex centre."""
+        """Largest eigenvalue of E = ½(FᵀF − I) at each local cell centre."""
         F = self._F.eval(self._cells).reshape(-1, 3, 3)
         E = 0.5 * (np.einsum("cki,ckj->cij", F, F) - np.eye(3))
         return np.linalg.eigvalsh(E)[:, -1]
@@ -102,7 +106,9 @@ class FieldsWriter:
             raise ValueError(f"refusing to write non-finite fields at t = {t}")
         self.strain.x.array[self._dofs] = values
         self.u.name = "displacement"
-        self.xdmf.write_function(self.u, t)
+        if self.u_out is not self.u:
+            self.u_out.interpolate(self.u)
+        self.xdmf.write_function(self.u_out, t)
         self.xdmf.write_function(self.strain, t)
 
     def close(self) -> None:

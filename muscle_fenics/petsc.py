@@ -47,6 +47,11 @@ def ksp_reason_name(reason: int) -> str:
     return KSP_REASONS.get(reason, str(reason))
 
 
+MUMPS_ABOVE = 3000
+"""Serial systems larger than this (global dofs) are factorised by MUMPS: PETSc's own LU took
+0.65 s per factorisation of the 8k-dof P2 reference against MUMPS's 0.05 s (measured)."""
+
+
 def make_snes(
     comm,
     one_iteration: bool,
@@ -56,12 +61,15 @@ def make_snes(
     pc: str,
     ksp_max_it: int,
     ksp_rtol: float,
+    n_dofs: int = 0,
+    pc_lag: int = 1,
 ) -> PETSc.SNES:
     """SNES with KSP MINRES.
 
     ``one_iteration``: SNES ``ksponly`` (exactly one Newton step, the linearized scheme);
     otherwise ``newtonls`` with a backtracking line search. ``pc`` is a PETSc PC type name
-    (``lu`` uses MUMPS in parallel, PETSc's own LU in serial).
+    (``lu`` uses MUMPS in parallel and above ``MUMPS_ABOVE`` dofs, PETSc's own LU for small
+    serial systems, where it is faster).
     """
     snes = PETSc.SNES().create(comm)
     prefix = f"mf{next(_prefix_counter)}_"
@@ -72,11 +80,17 @@ def make_snes(
     else:
         opts[f"{prefix}snes_type"] = "newtonls"
         opts[f"{prefix}snes_linesearch_type"] = "bt"
-    opts[f"{prefix}ksp_type"] = "minres"
+    # pc_lag > 1: the factorisation is rebuilt every pc_lag-th Newton iteration (across steps),
+    # GMRES then solves with the current Jacobian (MINRES needs the exact factor of a
+    # symmetric operator to stay a direct solve)
+    opts[f"{prefix}ksp_type"] = "minres" if pc_lag == 1 else "gmres"
+    if pc_lag > 1:
+        opts[f"{prefix}snes_lag_preconditioner"] = pc_lag
+        opts[f"{prefix}snes_lag_preconditioner_persists"] = True
     opts[f"{prefix}pc_type"] = pc
     if pc == "sor":
         opts[f"{prefix}pc_sor_symmetric"] = None
-    if pc == "lu" and comm.size > 1:
+    if pc == "lu" and (comm.size > 1 or n_dofs > MUMPS_ABOVE):
         opts[f"{prefix}pc_factor_mat_solver_type"] = "mumps"
     snes.setFromOptions()
     snes.setTolerances(rtol=rtol, atol=atol, stol=0.0, max_it=max_it)

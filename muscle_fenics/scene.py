@@ -266,16 +266,26 @@ class BoundarySection:
 
 
 class ModelKind(str, enum.Enum):
-    """``embedded``: the volumetric model (grid, matrix, embedded fibers and springs);
-    ``wire``: the classical 1D Hill line of action from origin to insertion (no FEM)."""
+    """``embedded``: the volumetric model (coarse grid, matrix, embedded fibers, springs,
+    membrane); ``wire``: the classical 1D Hill line of action from origin to insertion (no
+    FEM); ``reference``: the fine pure-FEM model (conforming tetrahedra, P2, the fibers,
+    springs and membrane as a continuum; see muscle_fenics/reference.py)."""
 
     EMBEDDED = "embedded"
     WIRE = "wire"
+    REFERENCE = "reference"
 
 
 @dataclass(frozen=True, slots=True)
 class ModelSection:
-    kind: ModelKind = _key(ModelKind.EMBEDDED, "embedded | wire")
+    kind: ModelKind = _key(ModelKind.EMBEDDED, "embedded | wire | reference")
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceSection:
+    cell_size: float = _key(0.004, "tetrahedron size of the reference mesh, m", _positive)
+    degree: int = _key(2, "displacement degree (2: P2 with one volume constraint per cell)",
+                       lambda v: None if v in (1, 2) else "must be 1 or 2")
 
 
 def _fiber_count(v):
@@ -364,6 +374,10 @@ class SolverSection:
     t_end: float = _key(0.1, "end time, s", _positive)
     pc: Preconditioner = _key(Preconditioner.AUTO, "auto | jacobi | sor | gamg | lu")
     ksp_max_it: int = _key(50, "MINRES iteration cap (the paper: 50)", _at_least(1))
+    pc_lag: int = _key(
+        0, "rebuild the LU factorisation every pc_lag-th Newton iteration, across steps, and "
+        "solve with GMRES (1: every iteration, MINRES; 0: 1 for embedded, 10 for reference)",
+        _non_negative)
     ksp_rtol: float = _key(1e-8, "MINRES relative tolerance (the paper: 1e-8)", _positive)
     newton_max_it: int = _key(25, "Newton iteration cap (newton, quasistatic)", _at_least(1))
     newton_rtol: float = _key(1e-9, "Newton relative residual tolerance", _positive)
@@ -390,6 +404,7 @@ class Scene:
 
     geometry: GeometrySection = _key(GeometrySection(), "[geometry]")
     model: ModelSection = _key(ModelSection(), "[model]")
+    reference: ReferenceSection = _key(ReferenceSection(), "[reference]")
     grid: GridSection = _key(GridSection(), "[grid]")
     materials: MaterialsSection = _key(MaterialsSection(), "[materials]")
     boundary: BoundarySection = _key(BoundarySection(), "[boundary]")

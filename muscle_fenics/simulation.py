@@ -29,7 +29,7 @@ from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.matrix import Matrix
 from muscle_fenics.membrane import Membrane, MembraneLaw, TriangleMesh, merge
 from muscle_fenics.output import EmbeddedWriter, FieldsWriter, ForcesWriter, write_summary
-from muscle_fenics.scene import GeometryKind, Scene, SceneError, Scheme, Tissue
+from muscle_fenics.scene import GeometryKind, ModelKind, Scene, SceneError, Scheme, Tissue
 from muscle_fenics.stepper import Physics, SolverOptions, StepFailure, Stepper
 from muscle_fenics.surface import Surface, load_surface
 
@@ -298,7 +298,7 @@ def _fiber_summary(plan: FiberPlan | None, fibers: Fibers | None) -> dict:
     if plan is None:
         return {"n_fibers": 0, "n_segments": 0, "F0_N": 0.0, "insertion_area_m2": 0.0}
     return {"architecture": plan.architecture.value, "n_fibers": plan.n_fibers,
-            "n_segments": len(fibers.fibers.segments), "F0_N": plan.F0,
+            "n_segments": len(fibers.fibers.segments) if fibers else 0, "F0_N": plan.F0,
             "insertion_area_m2": plan.insertion_area,
             "reference_insertion_area_m2": plan.reference_area}
 
@@ -311,9 +311,28 @@ def _progress(total: int, enabled: bool):
     return tqdm(total=total, unit="step", desc="muscle-fenics", leave=False, mininterval=0.5)
 
 
+def make_solver_options(scene: Scene) -> SolverOptions:
+    solver = scene.solver
+    lag = solver.pc_lag or (10 if scene.model.kind == ModelKind.REFERENCE else 1)
+    return SolverOptions(
+        scheme=solver.scheme, pc=solver.pc, ksp_max_it=solver.ksp_max_it,
+        ksp_rtol=solver.ksp_rtol, newton_max_it=solver.newton_max_it,
+        newton_rtol=solver.newton_rtol, newton_atol=solver.newton_atol,
+        max_cutbacks=solver.max_cutbacks, rayleigh_mass=solver.rayleigh_mass,
+        rayleigh_stiffness=solver.rayleigh_stiffness,
+        max_residual_growth=solver.max_residual_growth, pc_lag=lag,
+    )
+
+
 def build(scene: Scene, comm=None) -> Simulation:
-    """Assemble the models the scene names on its rasterised grid."""
+    """Assemble the models the scene names: on its rasterised grid (``embedded``), or on the
+    tetrahedral reference mesh (``reference``, :mod:`muscle_fenics.reference`)."""
     from mpi4py import MPI
+
+    if scene.model.kind == ModelKind.REFERENCE:
+        from muscle_fenics.reference import build_reference
+
+        return build_reference(scene, comm)
 
     comm = comm or MPI.COMM_WORLD
     t0 = time.perf_counter()
@@ -381,17 +400,9 @@ def build(scene: Scene, comm=None) -> Simulation:
     )
     if physics.external_energy is not None:
         models.append("area_loads")
-    options = SolverOptions(
-        scheme=solver.scheme, pc=solver.pc, ksp_max_it=solver.ksp_max_it,
-        ksp_rtol=solver.ksp_rtol, newton_max_it=solver.newton_max_it,
-        newton_rtol=solver.newton_rtol, newton_atol=solver.newton_atol,
-        max_cutbacks=solver.max_cutbacks, rayleigh_mass=solver.rayleigh_mass,
-        rayleigh_stiffness=solver.rayleigh_stiffness,
-        max_residual_growth=solver.max_residual_growth,
-    )
     if dynamic:
         models.append("inertia")
-    stepper = Stepper(physics, options, solver.dt)
+    stepper = Stepper(physics, make_solver_options(scene), solver.dt)
     boundary.update(0.0)
     return Simulation(scene, surface, grid, u, boundary, stepper, models,
                       time.perf_counter() - t0, activation, fibers, plan, membrane)

@@ -76,8 +76,12 @@ class Physics:
     loads: list = field(default_factory=list)
     external_energy: typing.Any = None
     internal_force: typing.Any = None
-    """∂Π_int/∂u as a UFL form in the test function of u's space (None: ``ufl.derivative`` of
-    ``energy``); must equal that derivative (a faster closed form)."""
+    """The internal-force residual as a UFL form in the test function of u's space, or a
+    callable (u_n, Δt) -> form for rate-dependent UFL terms (Δt is None when quasi-static);
+    None: ``ufl.derivative`` of ``energy``."""
+    mass_lumping: str = "row_sum"
+    """``row_sum`` (m_i = ∫ ρ N_i; positive for Q1) or ``diagonal`` (HRZ: the consistent
+    mass diagonal scaled to the total mass; positive for P2, whose row sums are not)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +97,7 @@ class SolverOptions:
     rayleigh_mass: float = 0.0
     rayleigh_stiffness: float = 0.0
     max_residual_growth: float = 3.0
+    pc_lag: int = 1
 
     @property
     def pc_type(self) -> str:
@@ -128,24 +133,21 @@ class Stepper:
         self.u_n = dolfinx.fem.Function(V, name="u_n")
         self.v_n = dolfinx.fem.Function(V, name="v_n")
         self.dt = dolfinx.fem.Constant(mesh, float(dt))
-        if physics.internal_force is None:
+        dynamic = options.scheme != Scheme.QUASISTATIC
+        f_int = physics.internal_force
+        if callable(f_int):
+            f_int = f_int(self.u_n, self.dt if dynamic else None)
+        if f_int is None:
             f_int = ufl.derivative(physics.energy, u, v)
         else:
-            f_int = ufl.replace(physics.internal_force,
-                                {physics.internal_force.arguments()[0]: v})
+            f_int = ufl.replace(f_int, {f_int.arguments()[0]: v})
         residual = f_int
         if physics.external_energy is not None:
             residual = residual - ufl.derivative(physics.external_energy, u, v)
-        dynamic = options.scheme != Scheme.QUASISTATIC
         if dynamic:
             if physics.mass_density is None:
                 raise ValueError("a dynamic scheme needs a mass density")
-            dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 2})
-            mass = mp.SplitForm(physics.mass_density * ufl.dot(ufl.as_vector((1, 1, 1)), v) * dx)
-            self.mass = mass.create_vector()
-            mass.assemble_vector(self.mass)
-            self.mass.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
-            self.mass.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
+            self.mass = self._lumped_mass(physics, V, v)
             rate = (u - self.u_n) / self.dt
             if options.rayleigh_stiffness > 0:
                 # β K(u) u̇: the directional derivative of f_int along a placeholder, then the
@@ -174,6 +176,7 @@ class Stepper:
         self.snes = mp.make_snes(
             self.comm, one, options.newton_max_it, options.newton_rtol, options.newton_atol,
             options.pc_type, options.ksp_max_it, options.ksp_rtol,
+            V.dofmap.index_map.size_global * V.dofmap.index_map_bs, options.pc_lag,
         )
         self.snes.setFunction(self._F, self.b)
         self.snes.setJacobian(self._J, self.A, self.A)
@@ -184,6 +187,36 @@ class Stepper:
         self.total_ksp = 0
         self._residual_norms: list[float] = []
         self._diagonal_vec = None
+
+    def _lumped_mass(self, physics, V, v):
+        """The lumped mass vector (owned + ghosts current), see ``Physics.mass_lumping``."""
+        mesh = V.mesh
+        if physics.mass_lumping == "row_sum":
+            dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 2})
+            form = mp.SplitForm(physics.mass_density * ufl.dot(ufl.as_vector((1, 1, 1)), v) * dx)
+            mass = form.create_vector()
+            form.assemble_vector(mass)
+            mass.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
+        elif physics.mass_lumping == "diagonal":
+            # the degree-2 rule of the density's Quadrature coefficients: every P2 shape
+            # function is nonzero at its points, so the diagonal is positive
+            dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 2})
+            M = dolfinx.fem.petsc.assemble_matrix(dolfinx.fem.form(
+                physics.mass_density * ufl.inner(ufl.TrialFunction(V), v) * dx))
+            M.assemble()
+            mass = M.getDiagonal()
+            total = self.comm.allreduce(dolfinx.fem.assemble_scalar(
+                dolfinx.fem.form(physics.mass_density * dx)))
+            mass.scale(3.0 * total / mass.sum())
+            M.destroy()
+            result = dolfinx.fem.petsc.create_vector(dolfinx.fem.form(ufl.inner(
+                ufl.as_vector((1, 1, 1)), v) * ufl.dx))
+            mass.copy(result)
+            mass = result
+        else:
+            raise ValueError(f"mass_lumping = {physics.mass_lumping!r}: row_sum or diagonal")
+        mass.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
+        return mass
 
     def _create_matrix(self):
         """The Jacobian matrix: the FEM pattern extended by the embedded terms' node pairs."""

@@ -1,0 +1,308 @@
+"""The fine pure-FEM reference (``model.kind = "reference"``): the check of the coarse model.
+
+The same muscle surface is meshed conformingly with tetrahedra (meshes/tetra.py, gmsh, cell
+size ``reference.cell_size``), displacement in P2. Everything else is the embedded model's
+physics stated as a continuum:
+
+- matrix: the same Mooney–Rivlin law (forms/mooney_rivlin.py) and the same locking-free
+  split as the coarse grid: Ψ_dev at the 4-point degree-2 rule, Ψ_vol at one point per
+  tetrahedron (P2 displacement, one volume constraint per cell: the P2/P0 pair), tissue
+  (muscle/tendon) by position at the quadrature points, no empty volume;
+- fibers: direction a0 and density n_A at the quadrature points from the architecture's
+  template curves (:func:`muscle_fenics.architecture.fiber_field`, exact flux N), the Hill law
+  in UFL (forms/active_fiber.py) with fmax = F0 / Nbf, so a bundle of density n_A carries what
+  the discrete fibers carry;
+- tendon springs: the springs' total E A smeared over the region they occupy (fiber-direction
+  energy E_eff/2 (|F e_x| − 1)², E_eff = E · A_springs / A_region, along x in the tendons);
+- aponeurosis: the membrane energy density w of forms/membrane.py (the embedded membrane's
+  law) smeared over a band of thickness b = 2 · cell_size on the inner side of each template
+  sheet (both sides, b/2 each, for interior sheets), with the sheet's normal N: ∫ w/b dV over
+  the band stores ∫ w dA;
+- inertia: HRZ-lumped P2 mass (row sums of P2 masses are negative at vertices).
+
+Boundary conditions, outputs and the stepper are the embedded model's. The reference is
+MPI-parallel (gmsh meshes on rank 0; DOLFINx distributes; MUMPS LU).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import basix
+import dolfinx
+import numpy as np
+import ufl
+
+from muscle_fenics import architecture as arch
+from muscle_fenics.forms.active_fiber import active_virtual_work
+from muscle_fenics.forms.membrane import membrane_energy_density
+from muscle_fenics.grid import QUADRATURE_DEGREE, TISSUES
+
+CENTROID = np.array([[0.25, 0.25, 0.25]])
+
+
+@dataclass(frozen=True, slots=True)
+class MeshSummary:
+    """What the summary reports about a discretisation (the coarse grid's Raster has the
+    same attributes)."""
+
+    n_cells: int
+    spacing: tuple[float, float, float]
+    material_volume: float
+
+
+class TetGrid:
+    """The reference mesh with per-quadrature-point tissue indicators (``phi``, Quadrature)
+    and their cell values (``phi_cell``, DG0, at the centroid), as :class:`Grid` has them."""
+
+    reference_centroid = CENTROID
+
+    def __init__(self, comm, surface, cell_size: float, is_tendon):
+        from muscle_fenics.meshes.tetra import tetrahedral_mesh
+
+        self.comm = comm
+        self.fields: dict[str, dolfinx.fem.Function] = {}
+        """The Quadrature functions made by :meth:`quadrature_function`, by name."""
+        self.mesh = tetrahedral_mesh(surface.vertices, surface.triangles, cell_size, comm)
+        mesh = self.mesh
+        qe = ufl.FiniteElement("Quadrature", mesh.ufl_cell(), degree=QUADRATURE_DEGREE,
+                               quad_scheme="default")
+        self.Q = dolfinx.fem.FunctionSpace(mesh, qe)
+        self.QV = dolfinx.fem.FunctionSpace(mesh, ufl.VectorElement(
+            "Quadrature", mesh.ufl_cell(), degree=QUADRATURE_DEGREE, quad_scheme="default"))
+        self.DG0 = dolfinx.fem.FunctionSpace(mesh, ("DG", 0))
+        self.points = quadrature_points(mesh)  # (local cells, q, 3)
+        n_q = self.points.shape[1]
+        tendon = is_tendon(self.points.reshape(-1, 3)).reshape(-1, n_q).astype(np.float64)
+        tendon_c = is_tendon(centroids(mesh)).astype(np.float64)
+        self.phi, self.phi_cell = {}, {}
+        for t, q_val, c_val in (("tendon", tendon, tendon_c), ("muscle", 1 - tendon,
+                                                               1 - tendon_c)):
+            self.phi[t] = self.quadrature_function(q_val, f"phi_{t}")
+            f = dolfinx.fem.Function(self.DG0, name=f"phi_cell_{t}")
+            f.x.array[self.DG0.dofmap.list.array[:len(c_val)]] = c_val
+            f.x.scatter_forward()
+            self.phi_cell[t] = f
+        assert set(self.phi) == set(TISSUES)
+        n_cells = comm.allreduce(mesh.topology.index_map(3).size_local)
+        volume = comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(1.0 * ufl.dx(mesh))))
+        self.raster = MeshSummary(n_cells, (cell_size,) * 3, volume)
+
+    def quadrature_function(self, values: np.ndarray, name: str, vector: bool = False):
+        """A Quadrature function from (local cells, q) or (local cells, q, 3) values."""
+        space = self.QV if vector else self.Q
+        f = dolfinx.fem.Function(space, name=name)
+        n = len(values)
+        dofs = space.dofmap.list.array.reshape(-1, values.shape[1])[:n]
+        if vector:
+            arr = f.x.array.reshape(-1, 3)
+            arr[dofs.ravel()] = values.reshape(-1, 3)
+        else:
+            f.x.array[dofs.ravel()] = values.ravel()
+        f.x.scatter_forward()
+        self.fields[name] = f
+        return f
+
+
+def quadrature_points(mesh) -> np.ndarray:
+    """Physical quadrature points of the degree-2 rule, (local cells incl. ghosts, q, 3), in
+    basix's order (that of the Quadrature element's dofs)."""
+    pts, _ = basix.make_quadrature(basix.CellType.tetrahedron, QUADRATURE_DEGREE)
+    imap = mesh.topology.index_map(3)
+    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+    x = dolfinx.fem.Expression(ufl.SpatialCoordinate(mesh), pts).eval(cells)
+    return x.reshape(len(cells), len(pts), 3)
+
+
+SUBSAMPLING_DEGREE = 10
+"""Degree of the fine rule (74 points per tetrahedron) that averages the fiber density."""
+
+
+def averaged_fiber_field(arch_, morph, n_fibers, mesh, points):
+    """(a0, n_A) per degree-2 quadrature point, (cells, q, 3) and (cells, q): n_A is the
+    density averaged over the fine-rule points nearest to each quadrature point,
+    n̄_q = Σ_{f→q} w_f n_A(x_f) / w_q, so that Σ_q w_q n̄_q = ∫ n_A to the fine rule's accuracy
+    although n_A jumps at the fibers' region boundary (sampled at the 4 points alone, the
+    fiber content of the parallel muscle scatters by +12/+6/−2/−3 % at h = 10/6/4/3 mm);
+    a0 is the density-weighted mean direction there (the point's own where no fiber is)."""
+    qp, qw = basix.make_quadrature(basix.CellType.tetrahedron, QUADRATURE_DEGREE)
+    fp, fw = basix.make_quadrature(basix.CellType.tetrahedron, SUBSAMPLING_DEGREE)
+    nearest = np.argmin(np.linalg.norm(fp[:, None, :] - qp[None, :, :], axis=2), axis=1)
+    imap = mesh.topology.index_map(3)
+    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+    xf = dolfinx.fem.Expression(ufl.SpatialCoordinate(mesh), fp).eval(cells).reshape(-1, 3)
+    a0_f, n_f = arch.fiber_field(arch_, morph, n_fibers, xf)
+    a0_f, n_f = a0_f.reshape(len(cells), len(fp), 3), n_f.reshape(len(cells), len(fp))
+    a0_q, _ = arch.fiber_field(arch_, morph, n_fibers, points.reshape(-1, 3))
+    a0 = a0_q.reshape(len(cells), len(qp), 3)
+    density = np.zeros((len(cells), len(qp)))
+    for q in range(len(qp)):
+        sel = nearest == q
+        wn = fw[sel] * n_f[:, sel]  # (cells, f)
+        density[:, q] = wn.sum(axis=1) / qw[q]
+        direction = np.einsum("cf,cfd->cd", wn, a0_f[:, sel])
+        norm = np.linalg.norm(direction, axis=1)
+        has = norm > 0
+        a0[has, q] = direction[has] / norm[has, None]
+    return a0, density
+
+
+def centroids(mesh) -> np.ndarray:
+    imap = mesh.topology.index_map(3)
+    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+    return dolfinx.fem.Expression(ufl.SpatialCoordinate(mesh), CENTROID).eval(cells)
+
+
+def band_fields(sheets, morph: arch.Morph, X: np.ndarray, band: float):
+    """(χ (n,), N (n, 3)): χ = 1/b inside the band of each aponeurosis sheet (0 elsewhere) and
+    the sheet's unit normal N = ∇w / |∇w| (template w, by central differences)."""
+    uvw = arch.morph_inverse(morph, X)
+    h = 1e-7
+    grad = np.zeros((len(X), 3))
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = h
+        grad[:, k] = (arch.morph_inverse(morph, X + d)[:, 2]
+                      - arch.morph_inverse(morph, X - d)[:, 2]) / (2 * h)
+    chi = np.zeros(len(X))
+    normal = np.zeros((len(X), 3))
+    normal[:, 2] = 1.0
+    ok = np.all(np.isfinite(uvw), axis=1) & np.all(np.isfinite(grad), axis=1)
+    g = np.linalg.norm(np.where(ok[:, None], grad, 1.0), axis=1)
+    for (u0, u1), w_s in sheets:
+        dist = np.where(ok, (uvw[:, 2] - w_s) / g, np.inf)
+        in_u = ok & (uvw[:, 0] >= u0) & (uvw[:, 0] <= u1)
+        if w_s in (0.0, 1.0):  # a sheet on the morph's boundary: the band lies inside
+            inside = in_u & (np.abs(dist) < band)
+        else:
+            inside = in_u & (np.abs(dist) < band / 2)
+        chi[inside] = 1.0 / band
+        normal[inside] = grad[inside] / g[inside, None]
+    return chi, normal
+
+
+def build_reference(scene, comm=None):
+    """The reference Simulation of ``scene`` (see the module docstring)."""
+    from mpi4py import MPI
+
+    from muscle_fenics.activation import make_activation
+    from muscle_fenics.boundary import Boundary
+    from muscle_fenics.materials import MatrixLaw
+    from muscle_fenics.matrix import Matrix, measures
+    from muscle_fenics.simulation import (
+        Simulation,
+        hill_law,
+        make_morph,
+        make_solver_options,
+        make_surface,
+        plan_fibers,
+        tissue_classifier,
+    )
+    from muscle_fenics.stepper import Physics, Stepper
+
+    comm = comm or MPI.COMM_WORLD
+    t0 = time.perf_counter()
+    surface = make_surface(scene)
+    grid = TetGrid(comm, surface, scene.reference.cell_size, tissue_classifier(scene, surface))
+    mesh = grid.mesh
+    V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", scene.reference.degree))
+    u = dolfinx.fem.Function(V, name="displacement")
+    laws: dict[str, MatrixLaw] = {"muscle": scene.materials.muscle.law(),
+                                  "tendon": scene.materials.tendon.law()}
+    matrix = Matrix(grid, laws, scene.grid.volumetric)
+    boundary = Boundary(scene, V, u)
+    activation = make_activation(scene)
+    models = ["matrix"]
+    dx2, _ = measures(mesh)
+    F = ufl.Identity(3) + ufl.grad(u)
+    X = grid.points.reshape(-1, 3)
+    n_q = grid.points.shape[1]
+    plan, morph = None, None
+    extra = []  # (u_n, dt, v) -> residual density terms
+    if scene.geometry.kind.value != "box":
+        morph = make_morph(scene, surface)
+    if scene.fibers.architecture is not None:
+        plan = plan_fibers(scene, morph)
+        a0, density = averaged_fiber_field(plan.architecture, morph, plan.n_fibers, mesh,
+                                           grid.points)
+        a0_f = grid.quadrature_function(a0, "fiber_direction", True)
+        n_f = grid.quadrature_function(density, "fiber_density")
+        law = hill_law(scene)
+        a_t = dolfinx.fem.Constant(mesh, 0.0)
+        fmax = plan.F0 / plan.n_fibers
+
+        def fibers(u_n, dt, v, a0_f=a0_f, n_f=n_f, law=law, a_t=a_t, fmax=fmax):
+            F_n = ufl.Identity(3) + ufl.grad(u_n)
+            return active_virtual_work(F, F_n, a0_f, n_f, law, a_t, fmax, dt, v) * dx2
+
+        extra.append(fibers)
+        models.append("fibers")
+    else:
+        a_t = None
+    if scene.tendon_springs.enabled:
+        from muscle_fenics.simulation import make_tendon_springs
+
+        springs, area = make_tendon_springs(scene, surface, morph)
+        g = scene.geometry
+        r_region = scene.fibers.margin * float(morph.radius(surface.bounds[0][0]
+                                                            + 0.5 * g.tendon_length))
+        n_springs = springs.n_fibers // 2
+        e_eff = scene.tendon_springs.youngs_modulus * n_springs * area / (np.pi * r_region ** 2)
+        lo, hi = surface.bounds
+        in_region = ((X[:, 0] < lo[0] + g.tendon_length) | (X[:, 0] > hi[0] - g.tendon_length)) \
+            & (np.hypot(X[:, 1], X[:, 2]) <= r_region)
+        chi_s = grid.quadrature_function(in_region.reshape(-1, n_q).astype(float) * e_eff,
+                                         "spring_modulus")
+        ex = ufl.as_vector((1.0, 0.0, 0.0))
+        spring_energy = 0.5 * chi_s * (ufl.sqrt(ufl.dot(F * ex, F * ex)) - 1.0) ** 2 * dx2
+
+        def tendon(u_n, dt, v, energy=spring_energy):
+            return ufl.derivative(energy, u, v)
+
+        extra.append(tendon)
+        models.append("tendon_springs")
+    if scene.membrane.enabled:
+        m = scene.membrane
+        faces = [((u0, u1), w) for _, (u0, u1), w in arch.aponeurosis_faces(plan.architecture)]
+        chi, normal = band_fields(faces, morph, X, 2.0 * scene.reference.cell_size)
+        chi_f = grid.quadrature_function(chi.reshape(-1, n_q), "aponeurosis_band")
+        n_fm = grid.quadrature_function(normal.reshape(-1, n_q, 3), "aponeurosis_normal", True)
+        mem_energy = chi_f * membrane_energy_density(F, n_fm, m.youngs_modulus,
+                                                     m.poisson_ratio, m.thickness) * dx2
+
+        def membrane(u_n, dt, v, energy=mem_energy):
+            return ufl.derivative(energy, u, v)
+
+        extra.append(membrane)
+        models.append("membrane")
+    v = ufl.TestFunction(V)
+
+    def internal_force(u_n, dt):
+        form = matrix.internal_force(u, v)
+        for term in extra:
+            form = form + term(u_n, dt, v)
+        return form
+
+    def update(t, a_t=a_t):
+        boundary.update(t)
+        if a_t is not None:
+            a_t.value = float(activation(t))
+
+    solver = scene.solver
+    dynamic = solver.scheme.value != "quasistatic"
+    physics = Physics(
+        u=u, energy=matrix.energy(u), internal_force=internal_force, bcs=boundary.bcs,
+        update=update, mass_density=matrix.mass_density(scene.materials.density)
+        if dynamic else None, external_energy=boundary.external_energy(),
+        mass_lumping="diagonal", loads=[],
+    )
+    if boundary.has_point_loads:
+        raise ValueError("point loads are not supported by the reference model")
+    if physics.external_energy is not None:
+        models.append("area_loads")
+    if dynamic:
+        models.append("inertia")
+    stepper = Stepper(physics, make_solver_options(scene), solver.dt)
+    return Simulation(scene, surface, grid, u, boundary, stepper, models,
+                      time.perf_counter() - t0, activation, None, plan, None)

@@ -1,0 +1,137 @@
+"""The fine pure-FEM reference: its pieces against independent statements (the UFL Hill law
+against hill.py, the continuum fiber field against the discrete fibers, P2 tetrahedra against
+the uniaxial closed form) and 2 ranks against serial."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import dolfinx
+import numpy as np
+import pytest
+import ufl
+from analytic import uniaxial
+from boxes import solve
+from conftest import SCENES, cli_command, cli_env
+from mpi4py import MPI
+
+from muscle_fenics import architecture as arch
+from muscle_fenics.forms.active_fiber import hill_tension
+from muscle_fenics.hill import ForceLength, ForceVelocity, HillLaw
+from muscle_fenics.materials import MUSCLE, TENDON
+from muscle_fenics.scene import load_scene
+from muscle_fenics.simulation import make_morph, make_surface, plan_fibers
+
+LAWS = [HillLaw(), HillLaw(force_velocity=ForceVelocity.PAPER), HillLaw(passive=True),
+        HillLaw(force_length=ForceLength.NONE, force_velocity=ForceVelocity.NONE)]
+
+
+@pytest.mark.parametrize("law", LAWS, ids=["bounded", "paper", "passive", "none"])
+def test_ufl_hill_law_equals_the_discrete_one(law, comm):
+    """T(λ, λ̇) of forms/active_fiber.py (UFL, evaluated by DOLFINx) against hill.py."""
+    mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_SELF, 1, 1, 1)
+    rng = np.random.default_rng(5)
+    lam = rng.uniform(0.6, 1.5, 40)
+    rate = rng.uniform(-4.0, 1.5, 40)
+    expected = law.force(0.6, lam, rate, 3.0)[0]
+    for k in range(len(lam)):
+        expr = hill_tension(law, 0.6, ufl.as_ufl(lam[k]), ufl.as_ufl(rate[k]), 3.0)
+        got = dolfinx.fem.assemble_scalar(dolfinx.fem.form(expr * ufl.dx(mesh)))
+        assert got == pytest.approx(expected[k], rel=1e-12, abs=1e-14)
+
+
+@pytest.mark.parametrize("name", ["parallel", "pennate", "bipennate"])
+def test_continuum_fiber_field_matches_the_discrete_fibers(name):
+    """Direction = the discrete fibers' tangents; the fiber flux through a template surface
+    that every fiber crosses once is Nbf (the force scale of the continuum)."""
+    scene = load_scene(SCENES / f"{name}.toml")
+    morph = make_morph(scene, make_surface(scene))
+    plan = plan_fibers(scene, morph)
+    A, N = arch.Architecture(name), plan.n_fibers
+    fs = arch.make_fibers(A, N, 40, morph)
+    P = fs.points.reshape(N, 41, 3)
+    mid = 0.5 * (P[:, 1:] + P[:, :-1])
+    tangent = P[:, 1:] - P[:, :-1]
+    tangent /= np.linalg.norm(tangent, axis=2)[..., None]
+    a0, dens = arch.fiber_field(A, morph, N, mid.reshape(-1, 3))
+    assert np.all(dens > 0)
+    assert np.abs(np.einsum("ij,ij->i", a0, tangent.reshape(-1, 3))).min() > 0.9999
+    n = 300
+    s = (np.arange(n) + 0.5) / n
+    S1, S2 = np.meshgrid(s, s, indexing="ij")
+    planes = {"parallel": [("u", 0.5)], "pennate": [("w", 0.5)],
+              "bipennate": [("w", 0.25), ("w", 0.75)]}[name]
+    total = 0.0
+    for kind, val in planes:
+        def surf(a, b, kind=kind, val=val):
+            c = np.full_like(a, val)
+            return morph(np.stack([c, a, b] if kind == "u" else [a, b, c], -1))
+
+        h = 1e-6
+        area = np.cross((surf(S1 + h, S2) - surf(S1 - h, S2)) / (2 * h),
+                        (surf(S1, S2 + h) - surf(S1, S2 - h)) / (2 * h)) / n ** 2
+        a0, dens = arch.fiber_field(A, morph, N, surf(S1, S2).reshape(-1, 3))
+        total += abs(np.sum(dens * np.einsum("ij,ij->i", a0, area.reshape(-1, 3))))
+    assert total == pytest.approx(N, rel=2e-3)
+
+
+def test_reference_fiber_content_equals_the_discrete_fibers(comm):
+    """∫ n_A dV = total fiber length (fibers per area × length), on the tetrahedral mesh with
+    the sub-sampled density, against the discrete polylines."""
+    from muscle_fenics.matrix import measures
+    from muscle_fenics.simulation import build
+
+    for name in ("parallel", "bipennate"):
+        scene = load_scene(SCENES / f"{name}.toml", ["model.kind=reference",
+                                                      "reference.cell_size=0.006",
+                                                      "solver.scheme=quasistatic"])
+        sim = build(scene, comm)
+        dx2, _ = measures(sim.grid.mesh)
+        content = comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(
+            sim.grid.fields["fiber_density"] * dx2)))
+        morph = make_morph(scene, sim.surface)
+        fs = arch.make_fibers(sim.plan.architecture, sim.plan.n_fibers, 200, morph)
+        length = np.linalg.norm(np.diff(fs.points.reshape(sim.plan.n_fibers, 201, 3), axis=1),
+                                axis=2).sum()
+        assert content == pytest.approx(length, rel=0.01), name
+
+
+@pytest.mark.parametrize("tissue, stretch", [("muscle", 1.3), ("tendon", 0.9)])
+def test_p2_tetrahedra_match_the_uniaxial_closed_form(tissue, stretch, comm):
+    """The reference discretisation (gmsh tetrahedra, P2, one volume point per cell) of the
+    roller box: homogeneous uniaxial stretch, nominal force against the closed form."""
+    from muscle_fenics.scene import apply_overrides, scene_from_dict
+
+    data = {"geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
+            "materials": {"matrix": tissue},
+            "boundary": {"kind": "roller", "stretch": stretch},
+            "solver": {"scheme": "quasistatic", "dt": 0.25, "t_end": 1.0}}
+    scene = scene_from_dict(apply_overrides(data, ["model.kind=reference",
+                                                   "reference.cell_size=0.005"]))
+    sim = solve(scene)
+    P11, _ = uniaxial(stretch, {"muscle": MUSCLE, "tendon": TENDON}[tissue])
+    assert sim.tendon_forces()["insertion"] == pytest.approx(P11 * 0.01 * 0.01, rel=1e-8)
+    assert sim.grid.raster.n_cells > 50
+
+
+@pytest.mark.skip_in_parallel
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+def test_reference_on_two_ranks_gives_the_serial_forces(tmp_path):
+    args = ["run", str(SCENES / "bipennate.toml"), "--quiet", "--set", "model.kind=reference",
+            "--set", "reference.cell_size=0.01", "--set", "solver.t_end=0.03",
+            "--set", "activation.constant=0.3", "--set", "solver.scheme=newton"]
+    serial = subprocess.run(cli_command(*args, "--out", str(tmp_path / "s")), env=cli_env(),
+                            capture_output=True, text=True)
+    assert serial.returncode == 0, serial.stderr
+    par = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2",
+                          *cli_command(*args, "--out", str(tmp_path / "p"))],
+                         env=cli_env(), capture_output=True, text=True)
+    assert par.returncode == 0, par.stderr
+    s = np.loadtxt(tmp_path / "s" / "forces.csv", delimiter=",", skiprows=1)
+    p = np.loadtxt(tmp_path / "p" / "forces.csv", delimiter=",", skiprows=1)
+    assert s.shape == p.shape
+    assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-7, atol=1e-8 * np.abs(s[:, 2]).max())
+    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
+    assert summary["n_ranks"] == 2 and "membrane" in summary["models"]
