@@ -47,7 +47,7 @@ def _gather(out, rows, N, dofs, u3):
     """out[rows[r]] += Σ_k N[r, k] u3[dofs[r, k]]: J u for the owned points."""
     for r in range(rows.shape[0]):
         i = rows[r]
-        for k in range(8):
+        for k in range(N.shape[1]):
             w = N[r, k]
             d = dofs[r, k]
             out[i, 0] += w * u3[d, 0]
@@ -115,7 +115,7 @@ class EmbeddedElements:
     """
 
     def __init__(self, V, points: np.ndarray, elements: np.ndarray, what: str,
-                 collapse_signs: tuple[float, ...] | None = None):
+                 collapse_signs: tuple[float, ...] | None = None, tolerance: float = 0.0):
         self.V = V
         self.comm = V.mesh.comm
         self.points = np.ascontiguousarray(points, dtype=np.float64)
@@ -123,13 +123,15 @@ class EmbeddedElements:
         if self.elements.ndim != 2 or len(self.elements) == 0:
             raise ValueError(f"no {what} elements")
         self.collapse_signs = collapse_signs
-        self.emb = Embedding(V, self.points, what=what)
+        self.emb = Embedding(V, self.points, what=what, tolerance=tolerance)
         n = len(self.points)
         imap = V.dofmap.index_map
         # every point's 8 global node indices and shape values, known on every rank
-        dofs = np.zeros((n, 8), dtype=np.int64)
-        shape = np.zeros((n, 8))
-        dofs[self.emb.owned] = imap.local_to_global(self.emb.dofs.ravel()).reshape(-1, 8)
+        n_shape = self.emb.N.shape[1]  # 8 (Q1 hex), 4 or 10 (P1, P2 tetrahedron)
+        self.n_shape = n_shape
+        dofs = np.zeros((n, n_shape), dtype=np.int64)
+        shape = np.zeros((n, n_shape))
+        dofs[self.emb.owned] = imap.local_to_global(self.emb.dofs.ravel()).reshape(-1, n_shape)
         shape[self.emb.owned] = self.emb.N
         self.point_dofs = self.comm.allreduce(dofs, op=MPI.SUM)
         self.point_shape = self.comm.allreduce(shape, op=MPI.SUM)
@@ -156,7 +158,8 @@ class EmbeddedElements:
             (vals, (row.ravel()[ev], cols)), shape=(len(self._owned), n_cols))
         n_local_nodes = imap.size_local + imap.num_ghosts
         self._point_to_node = scipy.sparse.csr_matrix(
-            (self._N.ravel(), (self._dofs.ravel(), np.repeat(np.arange(len(self._owned)), 8))),
+            (self._N.ravel(), (self._dofs.ravel(),
+                               np.repeat(np.arange(len(self._owned)), n_shape))),
             shape=(n_local_nodes, len(self._owned)))
 
     # ------------------------------------------------------------------ kinematics
@@ -201,12 +204,13 @@ class EmbeddedElements:
         mine = np.flatnonzero(self.owned_mask[el_all[:, 0]])
         n_nodes = self.V.dofmap.index_map.size_global
         el = el_all[mine]
-        nodes = self.point_dofs[el].reshape(len(mine), 8 * m_v)
-        shape = self.point_shape[el]  # (e, m, 8)
+        ns = self.n_shape
+        nodes = self.point_dofs[el].reshape(len(mine), ns * m_v)
+        shape = self.point_shape[el]  # (e, m, ns)
         # merge each element's nodes: (element, node) keys → merged index
-        el_of = np.repeat(np.arange(len(mine)), 8 * m_v)
+        el_of = np.repeat(np.arange(len(mine)), ns * m_v)
         key, inv = np.unique(el_of * n_nodes + nodes.ravel(), return_inverse=True)
-        inv = inv.reshape(len(mine), m_v, 8)
+        inv = inv.reshape(len(mine), m_v, ns)
         el_m, node_m = key // n_nodes, key % n_nodes
         counts = np.bincount(el_m, minlength=len(mine))
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])

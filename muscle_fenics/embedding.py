@@ -18,6 +18,7 @@ error that says how many and where.
 from __future__ import annotations
 
 import numpy as np
+from dolfinx.mesh import CellType
 
 
 class EmbeddingError(ValueError):
@@ -64,15 +65,32 @@ def q1_shape(xi: np.ndarray):
     return N, dN
 
 
+def shape_values(V, xi: np.ndarray) -> np.ndarray:
+    """Values (n, n_shape) of the scalar basis of V's element at reference points xi (n, 3),
+    in V's cell-dof order (basix's, which DOLFINx uses)."""
+    import basix
+
+    e = V.ufl_element()
+    family = {"Q": basix.ElementFamily.P, "Lagrange": basix.ElementFamily.P,
+              "P": basix.ElementFamily.P}[e.family()]
+    cell = {"hexahedron": basix.CellType.hexahedron,
+            "tetrahedron": basix.CellType.tetrahedron}[e.cell().cellname()]
+    element = basix.create_element(family, cell, e.degree(), basix.LagrangeVariant.gll_warped)
+    return element.tabulate(0, np.ascontiguousarray(xi))[0, :, :, 0]
+
+
 class Embedding:
-    """Points embedded in the hexes of a vector P1 space ``V``.
+    """Points embedded in the cells of a vector Lagrange space ``V`` (Q1 hexes of the grid, or
+    the reference's P1/P2 tetrahedra); ``tolerance`` > 0 also takes points that far outside
+    the mesh, in their nearest cell.
 
     After construction, on each rank: ``owned`` (indices of the points this rank owns),
-    ``cells`` (their local cells), ``xi`` (reference coordinates), ``N`` (shape values, (n, 8))
-    and ``dofs`` (local block indices of the cell nodes, (n, 8)).
+    ``cells`` (their local cells), ``xi`` (reference coordinates), ``N`` (shape values,
+    (n, n_shape): 8 on hexes, 10 on P2 tetrahedra) and ``dofs`` (local block indices of the cell
+    nodes, (n, n_shape)).
     """
 
-    def __init__(self, V, points: np.ndarray, what: str = "points"):
+    def __init__(self, V, points: np.ndarray, what: str = "points", tolerance: float = 0.0):
         import dolfinx.geometry
 
         mesh = V.mesh
@@ -95,23 +113,55 @@ class Embedding:
 
         comm.Allreduce(rank_if_found, owner, op=MPI.MIN)
         lost = np.flatnonzero(owner == comm.size)
+        if len(lost) and tolerance > 0:
+            # within `tolerance` of the mesh (a conforming mesh's chords cut inside the
+            # surface): the nearest owned cell takes the point (its ξ extrapolates slightly)
+            owned_cells = np.arange(n_owned_cells, dtype=np.int32)
+            if n_owned_cells:
+                own_tree = dolfinx.geometry.BoundingBoxTree(mesh, 3, owned_cells)
+                mid = dolfinx.geometry.create_midpoint_tree(mesh, 3, owned_cells)
+                near = dolfinx.geometry.compute_closest_entity(own_tree, mid, mesh, points[lost])
+                dist = np.sqrt(dolfinx.geometry.squared_distance(mesh, 3, near, points[lost]))
+            else:
+                near, dist = np.zeros(len(lost), dtype=np.int32), np.full(len(lost), np.inf)
+            best = np.empty_like(dist)
+            comm.Allreduce(dist, best, op=MPI.MIN)
+            take = (dist == best) & (dist <= tolerance)
+            claim = np.where(take, comm.rank, comm.size).astype(np.int32)
+            winner = np.empty_like(claim)
+            comm.Allreduce(claim, winner, op=MPI.MIN)
+            mine = winner == comm.rank
+            cell[lost[mine]] = near[mine]
+            owner[lost] = winner
+            lost = np.flatnonzero(owner == comm.size)
         if len(lost):
             sample = ", ".join(f"({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g})" for p in points[lost[:3]])
             raise EmbeddingError(
                 f"{len(lost)} of {len(points)} {what} lie outside the grid, e.g. at {sample} m"
+                + (f" (farther than {tolerance:.3g} m)" if tolerance > 0 else "")
             )
         self.owned = np.flatnonzero(owner == comm.rank)
         self.cells = cell[self.owned]
-        gdofs = mesh.geometry.dofmap.array.reshape(-1, 8)
+        cell_type = mesh.topology.cell_type
+        n_geo = mesh.geometry.dofmap.links(0).size
+        gdofs = mesh.geometry.dofmap.array.reshape(-1, n_geo)
         xc = mesh.geometry.x[gdofs[self.cells]]
-        self.xi = _pull_back(xc, points[self.owned], q1_shape)
-        self.N, _ = q1_shape(self.xi)
-        self.dofs = V.dofmap.list.array.reshape(-1, 8)[self.cells]
+        if cell_type == CellType.hexahedron:
+            self.xi = _pull_back(xc, points[self.owned], q1_shape)
+        elif cell_type == CellType.tetrahedron and n_geo == 4:
+            # affine: x = x0 + [x1 − x0, x2 − x0, x3 − x0] ξ
+            Jm = np.transpose(xc[:, 1:] - xc[:, :1], (0, 2, 1))
+            self.xi = np.linalg.solve(Jm, (points[self.owned] - xc[:, 0])[..., None])[..., 0]
+        else:  # pragma: no cover - the meshes made here are Q1 hexes or affine tetrahedra
+            raise EmbeddingError(f"cannot embed points in {cell_type} cells")
+        self.N = shape_values(V, self.xi)
+        n_shape = self.N.shape[1]
+        self.dofs = V.dofmap.list.array.reshape(-1, n_shape)[self.cells]
         # J as a sparse (owned points × local nodes) matrix: J u and Jᵀ f are products
         import scipy.sparse
 
         n_nodes = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
-        rows = np.repeat(np.arange(len(self.owned)), 8)
+        rows = np.repeat(np.arange(len(self.owned)), n_shape)
         self.J = scipy.sparse.csr_matrix((self.N.ravel(), (rows, self.dofs.ravel())),
                                          shape=(len(self.owned), n_nodes))
         self.JT = self.J.T.tocsr()

@@ -72,10 +72,12 @@ class Fibers(_LineModel):
 class TendonSprings(_LineModel):
     """Linear springs T = E A (λ − 1) embedded along the fiber paths inside the tendons."""
 
-    def __init__(self, V, springs: FiberSet, youngs_modulus: float, cross_section: float):
+    def __init__(self, V, springs: FiberSet, youngs_modulus: float, cross_section: float,
+                 tolerance: float = 0.0):
         self.springs = springs
         self.EA = youngs_modulus * cross_section
-        self.lines = EmbeddedLines(V, springs.points, springs.segments, what="tendon spring points")
+        self.lines = EmbeddedLines(V, springs.points, springs.segments,
+                                   what="tendon spring points", tolerance=tolerance)
 
     def tension(self, state: StepState):
         def T(lam, rate):

@@ -173,12 +173,12 @@ class Membrane:
     """The membrane model: a :class:`TriangleMesh` embedded in V with a :class:`MembraneLaw`
     (a vector term of the stepper with an exact tangent)."""
 
-    def __init__(self, V, sheet: TriangleMesh, law: MembraneLaw):
+    def __init__(self, V, sheet: TriangleMesh, law: MembraneLaw, tolerance: float = 0.0):
         self.sheet = sheet
         self.law = law
         self.G, self.A0 = reference_geometry(sheet.points, sheet.triangles)
         self.elements = EmbeddedElements(V, sheet.points, sheet.triangles,
-                                         what="membrane points")
+                                         what="membrane points", tolerance=tolerance)
         self._cache = None
 
     def evaluate(self, state: StepState):

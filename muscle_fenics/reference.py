@@ -12,12 +12,14 @@ physics stated as a continuum:
   template curves (:func:`muscle_fenics.architecture.fiber_field`, exact flux N), the Hill law
   in UFL (forms/active_fiber.py) with fmax = F0 / Nbf, so a bundle of density n_A carries what
   the discrete fibers carry;
-- tendon springs: the springs' total E A smeared over the region they occupy (fiber-direction
-  energy E_eff/2 (|F e_x| − 1)², E_eff = E · A_springs / A_region, along x in the tendons);
-- aponeurosis: the membrane energy density w of forms/membrane.py (the embedded membrane's
-  law) smeared over a band of thickness b = 2 · cell_size on the inner side of each template
-  sheet (both sides, b/2 each, for interior sheets), with the sheet's normal N: ∫ w/b dV over
-  the band stores ∫ w dA;
+- tendon springs and aponeurosis: the embedded model's own line springs and SVK triangles,
+  embedded in the P2 tetrahedra by the same mechanism (:mod:`muscle_fenics.embedded`), so that
+  the reference differs from the embedded model only where the method does (a conforming
+  fine mesh instead of a coarse one, fibers as a continuum instead of discrete lines). A band
+  of 3D material standing in for the sheet was tried first: it stiffens a slab of the band's
+  thickness, not a sheet (bipennate at h = 8 mm, 200 MPa membrane: 96 N against 219 N
+  embedded on 640 hexes) and made the bipennate run fail at t ≈ 0.12 s with the paper's
+  200 kPa;
 - inertia: HRZ-lumped P2 mass (row sums of P2 masses are negative at vertices).
 
 Boundary conditions, outputs and the stepper are the embedded model's. The reference is
@@ -36,7 +38,6 @@ import ufl
 
 from muscle_fenics import architecture as arch
 from muscle_fenics.forms.active_fiber import active_virtual_work
-from muscle_fenics.forms.membrane import membrane_energy_density
 from muscle_fenics.grid import QUADRATURE_DEGREE, TISSUES
 
 CENTROID = np.array([[0.25, 0.25, 0.25]])
@@ -154,48 +155,24 @@ def centroids(mesh) -> np.ndarray:
     return dolfinx.fem.Expression(ufl.SpatialCoordinate(mesh), CENTROID).eval(cells)
 
 
-def band_fields(sheets, morph: arch.Morph, X: np.ndarray, band: float):
-    """(χ (n,), N (n, 3)): χ = 1/b inside the band of each aponeurosis sheet (0 elsewhere) and
-    the sheet's unit normal N = ∇w / |∇w| (template w, by central differences)."""
-    uvw = arch.morph_inverse(morph, X)
-    h = 1e-7
-    grad = np.zeros((len(X), 3))
-    for k in range(3):
-        d = np.zeros(3)
-        d[k] = h
-        grad[:, k] = (arch.morph_inverse(morph, X + d)[:, 2]
-                      - arch.morph_inverse(morph, X - d)[:, 2]) / (2 * h)
-    chi = np.zeros(len(X))
-    normal = np.zeros((len(X), 3))
-    normal[:, 2] = 1.0
-    ok = np.all(np.isfinite(uvw), axis=1) & np.all(np.isfinite(grad), axis=1)
-    g = np.linalg.norm(np.where(ok[:, None], grad, 1.0), axis=1)
-    for (u0, u1), w_s in sheets:
-        dist = np.where(ok, (uvw[:, 2] - w_s) / g, np.inf)
-        in_u = ok & (uvw[:, 0] >= u0) & (uvw[:, 0] <= u1)
-        if w_s in (0.0, 1.0):  # a sheet on the morph's boundary: the band lies inside
-            inside = in_u & (np.abs(dist) < band)
-        else:
-            inside = in_u & (np.abs(dist) < band / 2)
-        chi[inside] = 1.0 / band
-        normal[inside] = grad[inside] / g[inside, None]
-    return chi, normal
-
-
 def build_reference(scene, comm=None):
     """The reference Simulation of ``scene`` (see the module docstring)."""
     from mpi4py import MPI
 
     from muscle_fenics.activation import make_activation
     from muscle_fenics.boundary import Boundary
+    from muscle_fenics.fibers import TendonSprings
     from muscle_fenics.materials import MatrixLaw
     from muscle_fenics.matrix import Matrix, measures
+    from muscle_fenics.membrane import Membrane, MembraneLaw
     from muscle_fenics.simulation import (
         Simulation,
         hill_law,
+        make_membrane_sheet,
         make_morph,
         make_solver_options,
         make_surface,
+        make_tendon_springs,
         plan_fibers,
         tissue_classifier,
     )
@@ -216,8 +193,6 @@ def build_reference(scene, comm=None):
     models = ["matrix"]
     dx2, _ = measures(mesh)
     F = ufl.Identity(3) + ufl.grad(u)
-    X = grid.points.reshape(-1, 3)
-    n_q = grid.points.shape[1]
     plan, morph = None, None
     extra = []  # (u_n, dt, v) -> residual density terms
     if scene.geometry.kind.value != "box":
@@ -240,41 +215,20 @@ def build_reference(scene, comm=None):
         models.append("fibers")
     else:
         a_t = None
+    vector_terms = []
+    tolerance = 0.5 * scene.reference.cell_size  # the mesh's chords cut inside the surface
     if scene.tendon_springs.enabled:
-        from muscle_fenics.simulation import make_tendon_springs
-
         springs, area = make_tendon_springs(scene, surface, morph)
-        g = scene.geometry
-        r_region = scene.fibers.margin * float(morph.radius(surface.bounds[0][0]
-                                                            + 0.5 * g.tendon_length))
-        n_springs = springs.n_fibers // 2
-        e_eff = scene.tendon_springs.youngs_modulus * n_springs * area / (np.pi * r_region ** 2)
-        lo, hi = surface.bounds
-        in_region = ((X[:, 0] < lo[0] + g.tendon_length) | (X[:, 0] > hi[0] - g.tendon_length)) \
-            & (np.hypot(X[:, 1], X[:, 2]) <= r_region)
-        chi_s = grid.quadrature_function(in_region.reshape(-1, n_q).astype(float) * e_eff,
-                                         "spring_modulus")
-        ex = ufl.as_vector((1.0, 0.0, 0.0))
-        spring_energy = 0.5 * chi_s * (ufl.sqrt(ufl.dot(F * ex, F * ex)) - 1.0) ** 2 * dx2
-
-        def tendon(u_n, dt, v, energy=spring_energy):
-            return ufl.derivative(energy, u, v)
-
-        extra.append(tendon)
+        vector_terms.append(TendonSprings(V, springs, scene.tendon_springs.youngs_modulus,
+                                          area, tolerance=tolerance))
         models.append("tendon_springs")
+    membrane = None
     if scene.membrane.enabled:
         m = scene.membrane
-        faces = [((u0, u1), w) for _, (u0, u1), w in arch.aponeurosis_faces(plan.architecture)]
-        chi, normal = band_fields(faces, morph, X, 2.0 * scene.reference.cell_size)
-        chi_f = grid.quadrature_function(chi.reshape(-1, n_q), "aponeurosis_band")
-        n_fm = grid.quadrature_function(normal.reshape(-1, n_q, 3), "aponeurosis_normal", True)
-        mem_energy = chi_f * membrane_energy_density(F, n_fm, m.youngs_modulus,
-                                                     m.poisson_ratio, m.thickness) * dx2
-
-        def membrane(u_n, dt, v, energy=mem_energy):
-            return ufl.derivative(energy, u, v)
-
-        extra.append(membrane)
+        membrane = Membrane(V, make_membrane_sheet(scene, morph),
+                            MembraneLaw(m.youngs_modulus, m.poisson_ratio, m.thickness),
+                            tolerance=tolerance)
+        vector_terms.append(membrane)
         models.append("membrane")
     v = ufl.TestFunction(V)
 
@@ -295,7 +249,7 @@ def build_reference(scene, comm=None):
         u=u, energy=matrix.energy(u), internal_force=internal_force, bcs=boundary.bcs,
         update=update, mass_density=matrix.mass_density(scene.materials.density)
         if dynamic else None, external_energy=boundary.external_energy(),
-        mass_lumping="diagonal", loads=[],
+        mass_lumping="diagonal", loads=[], vector_terms=vector_terms,
     )
     if boundary.has_point_loads:
         raise ValueError("point loads are not supported by the reference model")
@@ -304,5 +258,6 @@ def build_reference(scene, comm=None):
     if dynamic:
         models.append("inertia")
     stepper = Stepper(physics, make_solver_options(scene), solver.dt)
+    boundary.update(0.0)
     return Simulation(scene, surface, grid, u, boundary, stepper, models,
-                      time.perf_counter() - t0, activation, None, plan, None)
+                      time.perf_counter() - t0, activation, None, plan, membrane)

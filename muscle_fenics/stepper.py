@@ -135,7 +135,7 @@ class Stepper:
         self.dt = dolfinx.fem.Constant(mesh, float(dt))
         dynamic = options.scheme != Scheme.QUASISTATIC
         f_int = physics.internal_force
-        if callable(f_int):
+        if f_int is not None and not isinstance(f_int, ufl.Form):  # (u_n, Δt) -> form
             f_int = f_int(self.u_n, self.dt if dynamic else None)
         if f_int is None:
             f_int = ufl.derivative(physics.energy, u, v)

@@ -82,3 +82,29 @@ def test_points_outside_the_grid_are_reported(space):
     p = np.array([[0.05, 0.0, 0.0], [1.0, 2.0, 3.0], [-1.0, 0.0, 0.0]])
     with pytest.raises(EmbeddingError, match=r"2 of 3 fiber points lie outside the grid"):
         Embedding(V, p, what="fiber points")
+
+
+def test_J_reproduces_quadratic_fields_in_p2_tetrahedra(comm):
+    """The reference's P2 tetrahedra: J interpolates exactly what P2 represents; a point
+    just outside the mesh is taken by its nearest cell only within the tolerance."""
+    mesh = dolfinx.mesh.create_box(comm, [[0, 0, 0], [0.03, 0.02, 0.01]], [3, 2, 2],
+                                   dolfinx.mesh.CellType.tetrahedron)
+    V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", 2))
+    rng = np.random.default_rng(4)
+    p = rng.uniform([0, 0, 0], [0.03, 0.02, 0.01], (300, 3))
+    u = dolfinx.fem.Function(V)
+
+    def field(x):
+        return np.stack([x[0] ** 2 + 3 * x[1] * x[2], x[1] - 2 * x[0] * x[2], x[2] ** 2 + x[0]])
+
+    u.interpolate(field)
+    u.x.scatter_forward()
+    emb = Embedding(V, p)
+    assert emb.N.shape[1] == 10
+    assert np.max(np.abs(emb.positions(u.x.array) - field(p[emb.owned].T).T)) < 1e-14
+    assert comm.allreduce(len(emb.owned)) == len(p)
+    outside = np.array([[0.0301, 0.01, 0.005]])
+    with pytest.raises(EmbeddingError, match="farther than 5e-05"):
+        Embedding(V, outside, tolerance=5e-5)
+    near = Embedding(V, outside, tolerance=2e-4)
+    assert comm.allreduce(len(near.owned)) == 1

@@ -1,0 +1,158 @@
+"""Verification suite (issue 4): the embedded model on coarse and fine grids against the fine
+pure-FEM reference, for the three shipped architectures.
+
+    python benchmarks/verification.py --out docs [--arch parallel pennate bipennate]
+
+Protocol (every model): the shipped scene, both tendon ends fixed, isometric, activation ramped
+0 → 0.5 in 0.1 s and held to 0.2 s, ``newton``, Δt = 5 ms (40 steps), Rayleigh mass damping of
+the scene. Recorded: the insertion tendon force over time and the displacement at 27 probe
+points inside the belly (template points u, v, w ∈ {0.2/0.25, 0.5, 0.8/0.75}, morphed) at the end.
+
+- reference convergence: cell sizes 10, 8, 6, 4.5 mm; the change of the peak force against the
+  finest and the rate fitted to |F_h − F_finest| over the three coarser levels;
+- embedded grids of ≈18, ≈80 and ≈608 hexes: peak force error, time-course error
+  max_t |F(t) − F_ref(t)| / F_ref,peak and displacement error RMS|u − u_ref| / RMS|u_ref| at the
+  probes, all against the finest reference, with the wall time per step.
+
+Writes DIR/verification_ARCH.json per architecture and DIR/verification.md from all of them
+(``--report``: only the markdown). Serial; architectures may run in separate processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from muscle_fenics.probes import probe
+from muscle_fenics.scene import load_scene
+from muscle_fenics.simulation import build, make_morph
+
+SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
+PROTOCOL = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.2",
+            "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "output.fields_every=0"]
+REFERENCE_SIZES = (0.010, 0.008, 0.006, 0.0045)
+GRIDS = (18, 80, 608)
+VARIANTS = {
+    # the paper's aponeurosis (E = 200 kPa, 1 mm) is so soft that the fine models compress it
+    # past SVK's stability limit (λ < 1/√3) and stop (bipennate reference at t ≈ 0.15 s); the
+    # pennate architectures are verified with a tendon-like aponeurosis, E = 200 MPa
+    "parallel": [],
+    "pennate": ["membrane.youngs_modulus=2e8"],
+    "bipennate": ["membrane.youngs_modulus=2e8"],
+}
+
+
+def probe_points(scene, surface) -> np.ndarray:
+    morph = make_morph(scene, surface)
+    g = np.array([0.2, 0.5, 0.8])
+    c = np.array([0.25, 0.5, 0.75])
+    U, V, W = np.meshgrid(g, c, c, indexing="ij")
+    return morph(np.stack([U, V, W], -1).reshape(-1, 3))
+
+
+def run(arch: str, overrides: list[str]) -> dict:
+    scene = load_scene(SCENES / f"{arch}.toml", PROTOCOL + VARIANTS[arch] + overrides)
+    t0 = time.perf_counter()
+    sim = build(scene)
+    setup = time.perf_counter() - t0
+    n = round(scene.solver.t_end / scene.solver.dt)
+    times, forces = [], []
+    t0 = time.perf_counter()
+    for k in range(n):
+        for rep in sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt):
+            times.append(rep.t)
+            forces.append(sim.boundary.end_forces(rep.internal_force)["insertion"])
+    wall = time.perf_counter() - t0
+    u = probe(sim.u, probe_points(scene, sim.surface))
+    return {"n_cells": sim.grid.raster.n_cells, "n_dofs": sim.n_dofs, "setup_s": setup,
+            "ms_per_step": 1e3 * wall / n, "times": times, "forces": forces,
+            "peak_N": float(np.max(np.abs(forces))), "probes": u.tolist(),
+            "newton": sim.stepper.total_newton, "F0_N": sim.plan.F0}
+
+
+def on_grid(times_ref, forces_ref, times):
+    return np.interp(times, times_ref, forces_ref)
+
+
+def compare(row: dict, ref: dict) -> dict:
+    F_ref = on_grid(ref["times"], ref["forces"], row["times"])
+    peak = ref["peak_N"]
+    u, u_ref = np.asarray(row["probes"]), np.asarray(ref["probes"])
+    rms = np.sqrt(np.mean(np.sum(u_ref ** 2, axis=1)))
+    return {"peak_error": (row["peak_N"] - peak) / peak,
+            "time_course_error": float(np.max(np.abs(np.asarray(row["forces"]) - F_ref)) / peak),
+            "displacement_error": float(np.sqrt(np.mean(np.sum((u - u_ref) ** 2, axis=1))) / rms)}
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--out", type=Path, default=Path("docs"))
+    parser.add_argument("--arch", nargs="+", default=["parallel", "pennate", "bipennate"])
+    parser.add_argument("--report", action="store_true", help="only rewrite the markdown")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    for arch in [] if args.report else args.arch:
+        refs = []
+        for h in REFERENCE_SIZES:
+            r = run(arch, ["model.kind=reference", f"reference.cell_size={h}"])
+            r["cell_size_m"] = h
+            refs.append(r)
+            print(f"{arch} reference h={h * 1e3:.1f} mm: {r['n_cells']} cells, peak "
+                  f"{r['peak_N']:.3f} N, {r['ms_per_step']:.0f} ms/step", flush=True)
+        finest = refs[-1]
+        diffs = [abs(r["peak_N"] - finest["peak_N"]) for r in refs[:-1]]
+        sizes = [r["cell_size_m"] for r in refs[:-1]]
+        rate = float(np.polyfit(np.log(sizes), np.log(diffs), 1)[0]) if min(diffs) > 0 else None
+        grids = []
+        for cells in GRIDS:
+            r = run(arch, [f"grid.cells={cells}"])
+            r.update(compare(r, finest))
+            grids.append(r)
+            print(f"{arch} embedded {r['n_cells']} hexes: peak {r['peak_N']:.3f} N "
+                  f"({100 * r['peak_error']:+.1f} %), time course "
+                  f"{100 * r['time_course_error']:.1f} %, displacement "
+                  f"{100 * r['displacement_error']:.1f} %, "
+                  f"{r['ms_per_step']:.1f} ms/step", flush=True)
+        for r in refs[:-1]:
+            r.update(compare(r, finest))
+        result = {"reference": refs, "embedded": grids, "reference_rate": rate,
+                  "wire_peak_N": 0.5 * finest["F0_N"], "overrides": VARIANTS[arch]}
+        (args.out / f"verification_{arch}.json").write_text(json.dumps(result, indent=1))
+    results = {a: json.loads((args.out / f"verification_{a}.json").read_text())
+               for a in VARIANTS if (args.out / f"verification_{a}.json").exists()}
+    write_markdown(results, args.out / "verification.md")
+
+
+def write_markdown(results: dict, path: Path) -> None:
+    lines = ["Regenerate: `python benchmarks/verification.py --out docs` (serial; protocol in the "
+             "script's docstring). Errors are against the finest reference; the wire model's "
+             "force is a·F0 = 0.5 F0.", ""]
+    for arch, res in results.items():
+        lines += [f"### {arch}" + (f" ({', '.join(res['overrides'])})" if res["overrides"]
+                                    else ""), "",
+                  f"wire {res['wire_peak_N']:.1f} N; reference peak-force rate "
+                  f"{res['reference_rate']:.2f}" if res["reference_rate"] is not None else
+                  f"wire {res['wire_peak_N']:.1f} N", "",
+                  "| model | cells | dofs | peak force (N) | peak error | time-course error "
+                  "| displacement error | ms/step |", "|---|---|---|---|---|---|---|---|"]
+        for r in res["reference"]:
+            err = ("—", "—", "—") if "peak_error" not in r else (
+                f"{100 * r['peak_error']:+.2f} %", f"{100 * r['time_course_error']:.2f} %",
+                f"{100 * r['displacement_error']:.2f} %")
+            lines.append(f"| reference h = {1e3 * r['cell_size_m']:.1f} mm | {r['n_cells']} | "
+                         f"{r['n_dofs']} | {r['peak_N']:.2f} | {err[0]} | {err[1]} | {err[2]} | "
+                         f"{r['ms_per_step']:.0f} |")
+        for r in res["embedded"]:
+            lines.append(f"| embedded | {r['n_cells']} | {r['n_dofs']} | {r['peak_N']:.2f} | "
+                         f"{100 * r['peak_error']:+.1f} % | {100 * r['time_course_error']:.1f} % |"
+                         f" {100 * r['displacement_error']:.1f} % | {r['ms_per_step']:.1f} |")
+        lines.append("")
+    path.write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
