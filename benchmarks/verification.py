@@ -93,7 +93,13 @@ def main():
     parser.add_argument("--out", type=Path, default=Path("docs"))
     parser.add_argument("--arch", nargs="+", default=["parallel", "pennate", "bipennate"])
     parser.add_argument("--report", action="store_true", help="only rewrite the markdown")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run: two coarse references, one grid, 4 steps")
     args = parser.parse_args()
+    global REFERENCE_SIZES, GRIDS
+    if args.quick:
+        REFERENCE_SIZES, GRIDS = (0.014, 0.012), (18,)
+        PROTOCOL[2] = "solver.t_end=0.02"
     args.out.mkdir(parents=True, exist_ok=True)
     for arch in [] if args.report else args.arch:
         refs = []
@@ -106,7 +112,9 @@ def main():
         finest = refs[-1]
         diffs = [abs(r["peak_N"] - finest["peak_N"]) for r in refs[:-1]]
         sizes = [r["cell_size_m"] for r in refs[:-1]]
-        rate = float(np.polyfit(np.log(sizes), np.log(diffs), 1)[0]) if min(diffs) > 0 else None
+        rate = None
+        if len(diffs) >= 2 and min(diffs) > 0:
+            rate = float(np.polyfit(np.log(sizes), np.log(diffs), 1)[0])
         grids = []
         for cells in GRIDS:
             r = run(arch, [f"grid.cells={cells}"])

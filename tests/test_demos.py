@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import ROOT, cli_env
 
@@ -28,3 +30,16 @@ def test_fig3_demo_quick(tmp_path):
     for arch in ("parallel", "pennate", "bipennate"):
         assert f"{arch}_wire_N" in header and f"{arch}_coarse_N" in header
     assert (tmp_path / "fig3.png").stat().st_size > 10_000
+
+
+@pytest.mark.skip_in_parallel
+def test_verification_suite_quick(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "verification.py"),
+                           "--quick", "--arch", "parallel", "--out", str(tmp_path)],
+                          capture_output=True, text=True, env=cli_env())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads((tmp_path / "verification_parallel.json").read_text())
+    assert len(result["reference"]) == 2 and len(result["embedded"]) == 1
+    row = result["embedded"][0]
+    assert np.isfinite(row["peak_error"]) and np.isfinite(row["displacement_error"])
+    assert "| embedded |" in (tmp_path / "verification.md").read_text()
