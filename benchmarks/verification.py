@@ -83,9 +83,11 @@ def compare(row: dict, ref: dict) -> dict:
     peak = ref["peak_N"]
     u, u_ref = np.asarray(row["probes"]), np.asarray(ref["probes"])
     rms = np.sqrt(np.mean(np.sum(u_ref ** 2, axis=1)))
+    err = float(np.sqrt(np.mean(np.sum((u - u_ref) ** 2, axis=1))))
     return {"peak_error": (row["peak_N"] - peak) / peak,
             "time_course_error": float(np.max(np.abs(np.asarray(row["forces"]) - F_ref)) / peak),
-            "displacement_error": float(np.sqrt(np.mean(np.sum((u - u_ref) ** 2, axis=1))) / rms)}
+            "displacement_error": err / rms, "displacement_error_mm": 1e3 * err,
+            "displacement_ref_rms_mm": 1e3 * rms}
 
 
 def main():
@@ -132,6 +134,9 @@ def main():
         (args.out / f"verification_{arch}.json").write_text(json.dumps(result, indent=1))
     results = {a: json.loads((args.out / f"verification_{a}.json").read_text())
                for a in VARIANTS if (args.out / f"verification_{a}.json").exists()}
+    for res in results.values():  # errors from the stored curves and probes
+        for r in res["reference"][:-1] + res["embedded"]:
+            r.update(compare(r, res["reference"][-1]))
     write_markdown(results, args.out / "verification.md")
 
 
@@ -140,24 +145,28 @@ def write_markdown(results: dict, path: Path) -> None:
              "script's docstring). Errors are against the finest reference; the wire model's "
              "force is a·F0 = 0.5 F0.", ""]
     for arch, res in results.items():
+        u = np.asarray(res["reference"][-1]["probes"])
+        res["reference"][-1]["probes_rms_mm"] = 1e3 * float(np.sqrt(np.mean(np.sum(u ** 2, 1))))
         lines += [f"### {arch}" + (f" ({', '.join(res['overrides'])})" if res["overrides"]
                                     else ""), "",
                   f"wire {res['wire_peak_N']:.1f} N; reference peak-force rate "
                   f"{res['reference_rate']:.2f}" if res["reference_rate"] is not None else
                   f"wire {res['wire_peak_N']:.1f} N", "",
+                  f"probe displacements at the end: RMS "
+                  f"{res['reference'][-1]['probes_rms_mm']:.3f} mm (finest reference)", "",
                   "| model | cells | dofs | peak force (N) | peak error | time-course error "
-                  "| displacement error | ms/step |", "|---|---|---|---|---|---|---|---|"]
+                  "| displacement error (RMS, mm) | ms/step |", "|---|---|---|---|---|---|---|---|"]
         for r in res["reference"]:
             err = ("—", "—", "—") if "peak_error" not in r else (
                 f"{100 * r['peak_error']:+.2f} %", f"{100 * r['time_course_error']:.2f} %",
-                f"{100 * r['displacement_error']:.2f} %")
+                f"{r['displacement_error_mm']:.3f}")
             lines.append(f"| reference h = {1e3 * r['cell_size_m']:.1f} mm | {r['n_cells']} | "
                          f"{r['n_dofs']} | {r['peak_N']:.2f} | {err[0]} | {err[1]} | {err[2]} | "
                          f"{r['ms_per_step']:.0f} |")
         for r in res["embedded"]:
             lines.append(f"| embedded | {r['n_cells']} | {r['n_dofs']} | {r['peak_N']:.2f} | "
                          f"{100 * r['peak_error']:+.1f} % | {100 * r['time_course_error']:.1f} % |"
-                         f" {100 * r['displacement_error']:.1f} % | {r['ms_per_step']:.1f} |")
+                         f" {r['displacement_error_mm']:.3f} | {r['ms_per_step']:.1f} |")
         lines.append("")
     path.write_text("\n".join(lines))
 

@@ -65,6 +65,32 @@ def q1_shape(xi: np.ndarray):
     return N, dN
 
 
+def locate(mesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cell, owner) of points (n, 3): the owner is the lowest rank holding the point in one of
+    its owned cells (``comm.size``: none does), ``cell`` that rank's lowest such local cell
+    (−1 on the other ranks)."""
+    import dolfinx.geometry
+    from mpi4py import MPI
+
+    comm = mesh.comm
+    tdim = mesh.topology.dim
+    n_owned = mesh.topology.index_map(tdim).size_local
+    tree = dolfinx.geometry.BoundingBoxTree(mesh, tdim)
+    colliding = dolfinx.geometry.compute_colliding_cells(
+        mesh, dolfinx.geometry.compute_collisions(tree, points), points)
+    cell = np.full(len(points), -1, dtype=np.int32)
+    for p in range(len(points)):
+        links = colliding.links(p)
+        links = links[links < n_owned]
+        if len(links):
+            cell[p] = links.min()
+    have = np.where(cell >= 0, comm.rank, comm.size).astype(np.int32)
+    owner = np.empty_like(have)
+    comm.Allreduce(have, owner, op=MPI.MIN)
+    cell[owner != comm.rank] = -1
+    return cell, owner
+
+
 def shape_values(V, xi: np.ndarray) -> np.ndarray:
     """Values (n, n_shape) of the scalar basis of V's element at reference points xi (n, 3),
     in V's cell-dof order (basix's, which DOLFINx uses)."""
@@ -98,20 +124,9 @@ class Embedding:
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         self.n_points = len(points)
         n_owned_cells = mesh.topology.index_map(3).size_local
-        tree = dolfinx.geometry.BoundingBoxTree(mesh, 3)
-        candidates = dolfinx.geometry.compute_collisions(tree, points)
-        colliding = dolfinx.geometry.compute_colliding_cells(mesh, candidates, points)
-        cell = np.full(len(points), -1, dtype=np.int32)
-        for p in range(len(points)):
-            links = colliding.links(p)
-            links = links[links < n_owned_cells]
-            if len(links):
-                cell[p] = links.min()
-        rank_if_found = np.where(cell >= 0, comm.rank, comm.size).astype(np.int32)
-        owner = np.empty_like(rank_if_found)
+        cell, owner = locate(mesh, points)
         from mpi4py import MPI
 
-        comm.Allreduce(rank_if_found, owner, op=MPI.MIN)
         lost = np.flatnonzero(owner == comm.size)
         if len(lost) and tolerance > 0:
             # within `tolerance` of the mesh (a conforming mesh's chords cut inside the

@@ -7,9 +7,10 @@ box tree, ``Function.eval``), then summed over ranks; points outside the mesh ar
 from __future__ import annotations
 
 import dolfinx
-import dolfinx.geometry
 import numpy as np
 from mpi4py import MPI
+
+from muscle_fenics.embedding import locate
 
 
 def probe(u: dolfinx.fem.Function, points: np.ndarray) -> np.ndarray:
@@ -17,19 +18,7 @@ def probe(u: dolfinx.fem.Function, points: np.ndarray) -> np.ndarray:
     mesh = u.function_space.mesh
     comm = mesh.comm
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-    tree = dolfinx.geometry.BoundingBoxTree(mesh, mesh.topology.dim)
-    colliding = dolfinx.geometry.compute_colliding_cells(
-        mesh, dolfinx.geometry.compute_collisions(tree, points), points)
-    n_owned = mesh.topology.index_map(mesh.topology.dim).size_local
-    cell = np.full(len(points), -1, dtype=np.int32)
-    for p in range(len(points)):
-        links = colliding.links(p)
-        links = links[links < n_owned]
-        if len(links):
-            cell[p] = links.min()
-    have = np.where(cell >= 0, comm.rank, comm.size).astype(np.int32)
-    owner = np.empty_like(have)
-    comm.Allreduce(have, owner, op=MPI.MIN)
+    cell, owner = locate(mesh, points)
     mine = np.flatnonzero(owner == comm.rank)
     out = np.zeros((len(points), 3))
     if len(mine):

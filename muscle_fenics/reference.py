@@ -165,18 +165,18 @@ def build_reference(scene, comm=None):
     from muscle_fenics.materials import MatrixLaw
     from muscle_fenics.matrix import Matrix, measures
     from muscle_fenics.membrane import Membrane, MembraneLaw
+    from muscle_fenics.scene import SceneError
     from muscle_fenics.simulation import (
-        Simulation,
+        finish_simulation,
         hill_law,
         make_membrane_sheet,
         make_morph,
-        make_solver_options,
         make_surface,
         make_tendon_springs,
         plan_fibers,
         tissue_classifier,
     )
-    from muscle_fenics.stepper import Physics, Stepper
+    from muscle_fenics.stepper import Physics
 
     comm = comm or MPI.COMM_WORLD
     t0 = time.perf_counter()
@@ -189,6 +189,9 @@ def build_reference(scene, comm=None):
                                   "tendon": scene.materials.tendon.law()}
     matrix = Matrix(grid, laws, scene.grid.volumetric)
     boundary = Boundary(scene, V, u)
+    if boundary.has_point_loads:
+        raise SceneError("boundary.loads", "point", "point loads are not supported by the "
+                         "reference model (area loads are)")
     activation = make_activation(scene)
     models = ["matrix"]
     dx2, _ = measures(mesh)
@@ -251,13 +254,5 @@ def build_reference(scene, comm=None):
         if dynamic else None, external_energy=boundary.external_energy(),
         mass_lumping="diagonal", loads=[], vector_terms=vector_terms,
     )
-    if boundary.has_point_loads:
-        raise ValueError("point loads are not supported by the reference model")
-    if physics.external_energy is not None:
-        models.append("area_loads")
-    if dynamic:
-        models.append("inertia")
-    stepper = Stepper(physics, make_solver_options(scene), solver.dt)
-    boundary.update(0.0)
-    return Simulation(scene, surface, grid, u, boundary, stepper, models,
-                      time.perf_counter() - t0, activation, None, plan, membrane)
+    return finish_simulation(scene, surface, grid, u, boundary, physics, models, t0,
+                             activation, None, plan, membrane)

@@ -398,11 +398,18 @@ def build(scene: Scene, comm=None) -> Simulation:
         mass_density=matrix.mass_density(scene.materials.density) if dynamic else None,
         loads=loads, external_energy=boundary.external_energy(), vector_terms=vector_terms,
     )
+    return finish_simulation(scene, surface, grid, u, boundary, physics, models, t0,
+                             activation, fibers, plan, membrane)
+
+
+def finish_simulation(scene, surface, grid, u, boundary, physics, models, t0, activation,
+                      fibers, plan, membrane) -> Simulation:
+    """The stepper and the Simulation of assembled physics (embedded or reference)."""
     if physics.external_energy is not None:
         models.append("area_loads")
-    if dynamic:
+    if physics.mass_density is not None:
         models.append("inertia")
-    stepper = Stepper(physics, make_solver_options(scene), solver.dt)
+    stepper = Stepper(physics, make_solver_options(scene), scene.solver.dt)
     boundary.update(0.0)
     return Simulation(scene, surface, grid, u, boundary, stepper, models,
                       time.perf_counter() - t0, activation, fibers, plan, membrane)

@@ -45,3 +45,24 @@ def cli_env() -> dict:
 
 def cli_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "muscle_fenics.cli", *args]
+
+
+def forces_serial_and_on_two_ranks(args: list[str], tmp_path: Path):
+    """Run the CLI with ``args`` serially and under ``mpirun -n 2``; returns the two
+    forces.csv arrays and the parallel run's summary."""
+    import json
+    import subprocess
+
+    import numpy as np
+
+    serial = subprocess.run(cli_command(*args, "--out", str(tmp_path / "s")), env=cli_env(),
+                            capture_output=True, text=True)
+    assert serial.returncode == 0, serial.stderr
+    par = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2",
+                          *cli_command(*args, "--out", str(tmp_path / "p"))],
+                         env=cli_env(), capture_output=True, text=True)
+    assert par.returncode == 0, par.stderr
+    s = np.loadtxt(tmp_path / "s" / "forces.csv", delimiter=",", skiprows=1)
+    p = np.loadtxt(tmp_path / "p" / "forces.csv", delimiter=",", skiprows=1)
+    assert s.shape == p.shape
+    return s, p, json.loads((tmp_path / "p" / "summary.json").read_text())

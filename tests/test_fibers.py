@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
-from conftest import SCENES, cli_command, cli_env
+from conftest import SCENES, forces_serial_and_on_two_ranks
 
 from muscle_fenics.architecture import (
     Architecture,
@@ -126,16 +124,6 @@ def test_wire_needs_an_architecture():
 def test_fibers_on_two_ranks_give_the_serial_forces(tmp_path):
     args = ["run", str(SCENES / "bipennate.toml"), "--quiet", "--set", "solver.t_end=0.05",
             "--set", "activation.constant=0.3", "--set", "fibers.segments_per_fiber=6"]
-    serial = subprocess.run(cli_command(*args, "--out", str(tmp_path / "s")), env=cli_env(),
-                            capture_output=True, text=True)
-    assert serial.returncode == 0, serial.stderr
-    par = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2",
-                          *cli_command(*args, "--out", str(tmp_path / "p"))],
-                         env=cli_env(), capture_output=True, text=True)
-    assert par.returncode == 0, par.stderr
-    s = np.loadtxt(tmp_path / "s" / "forces.csv", delimiter=",", skiprows=1)
-    p = np.loadtxt(tmp_path / "p" / "forces.csv", delimiter=",", skiprows=1)
-    assert s.shape == p.shape
+    s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
     assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-8, atol=1e-9 * np.abs(s[:, 2]).max())
-    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
     assert summary["n_fibers"] == 150 and "fibers" in summary["models"]

@@ -4,9 +4,7 @@ the uniaxial closed form) and 2 ranks against serial."""
 
 from __future__ import annotations
 
-import json
 import shutil
-import subprocess
 
 import dolfinx
 import numpy as np
@@ -14,7 +12,7 @@ import pytest
 import ufl
 from analytic import uniaxial
 from boxes import solve
-from conftest import SCENES, cli_command, cli_env
+from conftest import SCENES, forces_serial_and_on_two_ranks
 from mpi4py import MPI
 
 from muscle_fenics import architecture as arch
@@ -122,16 +120,6 @@ def test_reference_on_two_ranks_gives_the_serial_forces(tmp_path):
     args = ["run", str(SCENES / "bipennate.toml"), "--quiet", "--set", "model.kind=reference",
             "--set", "reference.cell_size=0.01", "--set", "solver.t_end=0.03",
             "--set", "activation.constant=0.3", "--set", "solver.scheme=newton"]
-    serial = subprocess.run(cli_command(*args, "--out", str(tmp_path / "s")), env=cli_env(),
-                            capture_output=True, text=True)
-    assert serial.returncode == 0, serial.stderr
-    par = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2",
-                          *cli_command(*args, "--out", str(tmp_path / "p"))],
-                         env=cli_env(), capture_output=True, text=True)
-    assert par.returncode == 0, par.stderr
-    s = np.loadtxt(tmp_path / "s" / "forces.csv", delimiter=",", skiprows=1)
-    p = np.loadtxt(tmp_path / "p" / "forces.csv", delimiter=",", skiprows=1)
-    assert s.shape == p.shape
+    s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
     assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-7, atol=1e-8 * np.abs(s[:, 2]).max())
-    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
     assert summary["n_ranks"] == 2 and "membrane" in summary["models"]
