@@ -1,5 +1,6 @@
-"""Step-rate benchmark of the embedded model (issue 3 §8): bipennate, 150 fibers × 20 segments,
-≈18 hexes, tendon springs, both tendon ends fixed, constant activation 0.2, fields off.
+"""Step-rate benchmark of the embedded model (issues 3 §8, 5 §5): bipennate, 150 fibers × 20
+segments, ≈18 hexes, tendon springs, with and without the aponeurosis membrane (3 sheets of
+12 × 6 × 2 triangles), both tendon ends fixed, constant activation 0.2, fields off.
 
     python benchmarks/run.py --out benchmarks/results [--repeats 3] [--steps 200]
 
@@ -25,11 +26,15 @@ from muscle_fenics.simulation import build
 
 SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
 
-CASES = [  # (name, overrides, keep the fibers and springs)
-    ("bipennate 150×20, linearized", ["solver.scheme=linearized"], True),
+CASES = [  # (name, overrides, keep the fibers, springs and membrane)
+    ("bipennate 150×20 + membrane, linearized", ["solver.scheme=linearized"], True),
+    ("bipennate 150×20 + membrane, newton", ["solver.scheme=newton"], True),
+    ("bipennate 150×20, linearized", ["solver.scheme=linearized", "membrane.enabled=false"],
+     True),
     ("bipennate 150×20, linearized, no safeguard",
-     ["solver.scheme=linearized", "solver.max_residual_growth=0"], True),
-    ("bipennate 150×20, newton", ["solver.scheme=newton"], True),
+     ["solver.scheme=linearized", "solver.max_residual_growth=0", "membrane.enabled=false"],
+     True),
+    ("bipennate 150×20, newton", ["solver.scheme=newton", "membrane.enabled=false"], True),
     ("bare matrix, linearized", ["solver.scheme=linearized"], False),
     ("bare matrix, newton", ["solver.scheme=newton"], False),
 ]
@@ -67,7 +72,7 @@ def main():
         median, rates, info = measure(overrides, with_fibers, args.steps, args.repeats)
         rows.append({"case": name, "steps_per_s": median, "repeats": rates, **info})
         print(f"{name:32s} {median:7.1f} steps/s  {info}", flush=True)
-    bare = {"linearized": rows[3]["steps_per_s"], "newton": rows[4]["steps_per_s"]}
+    bare = {"linearized": rows[-2]["steps_per_s"], "newton": rows[-1]["steps_per_s"]}
     for r in rows:
         r["cost_vs_bare_matrix"] = bare[r["case"].split(", ")[1]] / r["steps_per_s"]
     meta = {"machine": platform.processor() or platform.machine(), "python":
