@@ -102,7 +102,9 @@ def shape_values(V, xi: np.ndarray) -> np.ndarray:
     cell = {"hexahedron": basix.CellType.hexahedron,
             "tetrahedron": basix.CellType.tetrahedron}[e.cell().cellname()]
     element = basix.create_element(family, cell, e.degree(), basix.LagrangeVariant.gll_warped)
-    return element.tabulate(0, np.ascontiguousarray(xi))[0, :, :, 0]
+    if len(xi) == 0:  # basix 0.5 aborts on an empty point set (a rank owning no points)
+        return np.zeros((0, element.dim))
+    return element.tabulate(0, np.ascontiguousarray(xi, dtype=np.float64))[0, :, :, 0]
 
 
 class Embedding:
