@@ -15,8 +15,8 @@ K_pp = K_qq = K, K_pq = K_qp = −K. The velocity term makes K unsymmetric; with
 (quasi-static) λ̇ = 0 and K is symmetric.
 
 The kinematics and the tangent are compiled loops over segments (numba, ``cache=True``: the
-first import on a machine compiles them once, ≈2 s); the tension law in between is any
-vectorised function of (λ, λ̇).
+first use in a checkout compiles them once, ≈ 3 s with the other kernels); the tension law in
+between is any vectorised function of (λ, λ̇).
 """
 
 from __future__ import annotations
