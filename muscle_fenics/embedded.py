@@ -107,6 +107,28 @@ def _block_values(indptr, col, weight, K, mask):
     return values
 
 
+@numba.njit(cache=True)
+def _fold(mine, starts, counts, G, K):
+    """H[m·starts[e] + a·k + j] = Σ_b G[starts[e] + j, b] K[mine[e], a, b] (9 values): the
+    vertex-pair tangents summed against the column weights once per element, so that the
+    node-pair product needs m·k² instead of m²·k² weights per element (≈3× fewer for
+    triangles)."""
+    m = K.shape[1]
+    H = np.zeros((m * G.shape[0], 9))
+    for e in range(mine.shape[0]):
+        k, s0, el = counts[e], starts[e], mine[e]
+        for a in range(m):
+            for j in range(k):
+                row = m * s0 + a * k + j
+                for b in range(m):
+                    g = G[s0 + j, b]
+                    if g == 0.0:
+                        continue
+                    for c in range(9):
+                        H[row, c] += g * K[el, a, b, c]
+    return H
+
+
 class EmbeddedElements:
     """m-vertex elements on embedded points; models supply vertex forces and tangents.
 
@@ -221,11 +243,23 @@ class EmbeddedElements:
         if self.collapse_signs is not None:
             G = G @ np.asarray(self.collapse_signs, dtype=np.float64)[:, None]  # (keys, 1)
         n_w = G.shape[1]  # 1 (collapsed) or m
+        folded = self.collapse_signs is None
         rows_l, cols_l, w_l, col_l = [], [], [], []
         for k in np.unique(counts):
             group = np.flatnonzero(counts == k)
             idx = starts[group][:, None] + np.arange(k)[None, :]  # (g, k)
             nd, gw = node_m[idx], G[idx]  # (g, k), (g, k, n_w)
+            if folded:
+                # block(i, j) = Σ_a G_ai H_aj with H_aj = Σ_b K_ab G_bj (stage 1, per element):
+                # columns index H, laid out as m·starts[e] + a·k + j
+                shape5 = (len(group), k, k, m_v)
+                rows_l.append(np.broadcast_to(nd[:, :, None, None], shape5).reshape(-1))
+                cols_l.append(np.broadcast_to(nd[:, None, :, None], shape5).reshape(-1))
+                w_l.append(np.broadcast_to(gw[:, :, None, :], shape5).reshape(-1))
+                column = (m_v * starts[group])[:, None, None] + \
+                    np.arange(m_v)[None, None, :] * k + np.arange(k)[None, :, None]  # (g, j, a)
+                col_l.append(np.broadcast_to(column[:, None, :, :], shape5).reshape(-1))
+                continue
             rows_l.append(np.broadcast_to(nd[:, :, None, None, None],
                                           (len(group), k, k, n_w, n_w)).reshape(-1))
             cols_l.append(np.broadcast_to(nd[:, None, :, None, None],
@@ -240,8 +274,8 @@ class EmbeddedElements:
         keep = w != 0.0
         rows, cols, w, col = rows[keep], cols[keep], w[keep], col[keep]
         unique, inverse = np.unique(rows * n_nodes + cols, return_inverse=True)
-        S = scipy.sparse.csr_matrix((w, (inverse.reshape(-1), col)),
-                                    shape=(len(unique), n_el * n_w * n_w))
+        n_cols = m_v * len(key) if folded else n_el * n_w * n_w
+        S = scipy.sparse.csr_matrix((w, (inverse.reshape(-1), col)), shape=(len(unique), n_cols))
         urows, ucols = unique // n_nodes, unique % n_nodes
         row_ids, ncol = np.unique(urows, return_counts=True)
         indptr = np.concatenate([[0], np.cumsum(ncol)]).astype(np.int32)
@@ -249,6 +283,9 @@ class EmbeddedElements:
             "S": S, "rows": urows, "cols": ucols, "rowmap": row_ids.astype(np.int32),
             "indptr": indptr, "indices": ucols.astype(np.int32),
             "mask": np.ones((len(unique), 9)),
+            # stage 1 of the folded path: merged-node weights G (keys, m) per element
+            "fold": (mine, starts.astype(np.int64), counts.astype(np.int64),
+                     np.ascontiguousarray(G)) if folded else None,
         }
         return self._jacobian_map
 
@@ -264,9 +301,10 @@ class EmbeddedElements:
         when collapsed, else (elements, m, m, 3, 3) with K[e, a, b] = ∂r_a/∂x_b."""
         m = self._map()
         S = m["S"]
-        values = _block_values(S.indptr, S.indices, S.data,
-                               np.ascontiguousarray(K, dtype=np.float64).reshape(-1, 9),
-                               m["mask"])
+        K = np.ascontiguousarray(K, dtype=np.float64)
+        if m["fold"] is not None:
+            K = _fold(*m["fold"], K.reshape(len(self.elements), self.elements.shape[1], -1, 9))
+        values = _block_values(S.indptr, S.indices, S.data, K.reshape(-1, 9), m["mask"])
         # petsc4py's blocked IJV takes each 3×3 block's values contiguously (row-major)
         A.setValuesBlockedIJV(m["indptr"], m["indices"], values.reshape(-1),
                               addv=ADD, rowmap=m["rowmap"])
