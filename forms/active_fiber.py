@@ -19,11 +19,12 @@ import ufl
 
 
 def fiber_stretch(F, a0):
+    """|F a0|: the stretch from the reference configuration."""
     return ufl.sqrt(ufl.dot(F * a0, F * a0))
 
 
 def fiber_rate(F, F_n, a0, dt):
-    """λ̇ = f̂ · (F − F_n) a0 / Δt (0 when dt is None)."""
+    """f̂ · (F − F_n) a0 / Δt (0 when dt is None): the rate of |F a0|."""
     if dt is None:
         return 0.0
     lam = fiber_stretch(F, a0)
@@ -61,8 +62,10 @@ def hill_tension(law, a, lam, rate, fmax):
     return fmax * T
 
 
-def active_virtual_work(F, F_n, a0, density, law, a, fmax, dt, v):
-    """n_A T (F a0) · (∇v a0) / λ: the fiber term of the residual density."""
-    lam = fiber_stretch(F, a0)
-    T = hill_tension(law, a, lam, fiber_rate(F, F_n, a0, dt), fmax)
-    return density * T * ufl.dot(F * a0, ufl.grad(v) * a0) / lam
+def active_virtual_work(F, F_n, a0, density, law, a, fmax, dt, v, rest_stretch=1.0):
+    """n_A T (F a0) · (∇v a0) / |F a0|: the fiber term of the residual density, with the Hill
+    law at λ = λ_rest |F a0| (λ_rest: the fibers' stretch at rest, L/Lc0)."""
+    stretch = fiber_stretch(F, a0)
+    T = hill_tension(law, a, rest_stretch * stretch,
+                     rest_stretch * fiber_rate(F, F_n, a0, dt), fmax)
+    return density * T * ufl.dot(F * a0, ufl.grad(v) * a0) / stretch

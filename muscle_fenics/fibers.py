@@ -2,7 +2,8 @@
 
 Every segment of every fiber is a Hill contractile element (:mod:`muscle_fenics.hill`) with
 optimal length Lc0 = its initial length (the paper: "Lc0 was automatically set as initial fiber
-length") and maximal force F0 / Nbf, so that a fiber carries F0 / Nbf in isometric tetanus and
+length"; ``fibers.rest_stretch`` = λ_rest sets Lc0 = L_initial / λ_rest instead) and maximal
+force F0 / Nbf, so that a fiber carries F0 / Nbf in isometric tetanus and
 the Nbf fibers together F0. Tendon springs are linear, T = E A (λ − 1). Positions and
 velocities come from the grid through the embedding, forces go up as Jᵀf and tangents as JᵀKJ
 (:mod:`muscle_fenics.lines`). The activation a(t) is uniform over the muscle.
@@ -46,7 +47,7 @@ class Fibers(_LineModel):
     """The fiber model: a :class:`FiberSet` embedded in V with a Hill law."""
 
     def __init__(self, V, fibers: FiberSet, law: HillLaw, max_isometric_force: float,
-                 activation: typing.Callable[[float], float]):
+                 activation: typing.Callable[[float], float], rest_stretch: float = 1.0):
         if max_isometric_force <= 0:
             raise ValueError(f"fibers.max_isometric_force = {max_isometric_force}: must be > 0")
         self.fibers = fibers
@@ -54,6 +55,9 @@ class Fibers(_LineModel):
         self.activation = activation
         self.F0 = max_isometric_force
         self.lines = EmbeddedLines(V, fibers.points, fibers.segments, what="fiber points")
+        if rest_stretch <= 0:
+            raise ValueError(f"fibers.rest_stretch = {rest_stretch}: must be > 0")
+        self.lines.rest_length = self.lines.rest_length / rest_stretch  # Lc0 = L_initial / λ_rest
         self.fmax = max_isometric_force / fibers.n_fibers
         self.last_tension = np.zeros(len(fibers.segments))
 

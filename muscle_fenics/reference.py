@@ -212,7 +212,8 @@ def build_reference(scene, comm=None):
 
         def fibers(u_n, dt, v, a0_f=a0_f, n_f=n_f, law=law, a_t=a_t, fmax=fmax):
             F_n = ufl.Identity(3) + ufl.grad(u_n)
-            return active_virtual_work(F, F_n, a0_f, n_f, law, a_t, fmax, dt, v) * dx2
+            return active_virtual_work(F, F_n, a0_f, n_f, law, a_t, fmax, dt, v,
+                                       scene.fibers.rest_stretch) * dx2
 
         extra.append(fibers)
         models.append("fibers")

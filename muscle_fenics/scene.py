@@ -321,6 +321,9 @@ class FibersSection:
         lambda v: None if v > 1 else "must be > 1",
     )
     passive: bool = _key(False, "passive fiber force (off in the paper)")
+    rest_stretch: float = _key(
+        1.0, "fiber stretch λ = L/Lc0 in the rest state (1: Lc0 = the initial length, the "
+        "paper; > 1 starts the fibers on the descending limb)", _positive)
 
 
 @dataclass(frozen=True, slots=True)

@@ -364,7 +364,8 @@ def build(scene: Scene, comm=None) -> Simulation:
                 f"{int(outside.sum())} of {len(outside)} fiber points lie outside the muscle "
                 f"surface, e.g. at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m",
             )
-        fibers = Fibers(V, fiber_set, hill_law(scene), plan.F0, activation)
+        fibers = Fibers(V, fiber_set, hill_law(scene), plan.F0, activation,
+                        scene.fibers.rest_stretch)
         vector_terms.append(fibers)
         models.append("fibers")
     if scene.tendon_springs.enabled:
