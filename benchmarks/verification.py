@@ -22,72 +22,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.probes import probe
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build, make_morph
+from muscle_fenics.bench import PROTOCOL, VARIANTS, compare
+from muscle_fenics.bench import run_protocol as run
 
-SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
-PROTOCOL = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.2",
-            "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "output.fields_every=0"]
 REFERENCE_SIZES = (0.010, 0.008, 0.006, 0.0045)
 GRIDS = (18, 80, 608)
-VARIANTS = {
-    # the paper's aponeurosis (E = 200 kPa, 1 mm) is so soft that the fine models compress it
-    # past SVK's stability limit (λ < 1/√3) and stop (bipennate reference at t ≈ 0.15 s); the
-    # pennate architectures are verified with a tendon-like aponeurosis, E = 200 MPa
-    "parallel": [],
-    "pennate": ["membrane.youngs_modulus=2e8"],
-    "bipennate": ["membrane.youngs_modulus=2e8"],
-}
-
-
-def probe_points(scene, surface) -> np.ndarray:
-    morph = make_morph(scene, surface)
-    g = np.array([0.2, 0.5, 0.8])
-    c = np.array([0.25, 0.5, 0.75])
-    U, V, W = np.meshgrid(g, c, c, indexing="ij")
-    return morph(np.stack([U, V, W], -1).reshape(-1, 3))
-
-
-def run(arch: str, overrides: list[str]) -> dict:
-    scene = load_scene(SCENES / f"{arch}.toml", PROTOCOL + VARIANTS[arch] + overrides)
-    t0 = time.perf_counter()
-    sim = build(scene)
-    setup = time.perf_counter() - t0
-    n = round(scene.solver.t_end / scene.solver.dt)
-    times, forces = [], []
-    t0 = time.perf_counter()
-    for k in range(n):
-        for rep in sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt):
-            times.append(rep.t)
-            forces.append(sim.boundary.end_forces(rep.internal_force)["insertion"])
-    wall = time.perf_counter() - t0
-    u = probe(sim.u, probe_points(scene, sim.surface))
-    return {"n_cells": sim.grid.raster.n_cells, "n_dofs": sim.n_dofs, "setup_s": setup,
-            "ms_per_step": 1e3 * wall / n, "times": times, "forces": forces,
-            "peak_N": float(np.max(np.abs(forces))), "probes": u.tolist(),
-            "newton": sim.stepper.total_newton, "F0_N": sim.plan.F0}
-
-
-def on_grid(times_ref, forces_ref, times):
-    return np.interp(times, times_ref, forces_ref)
-
-
-def compare(row: dict, ref: dict) -> dict:
-    F_ref = on_grid(ref["times"], ref["forces"], row["times"])
-    peak = ref["peak_N"]
-    u, u_ref = np.asarray(row["probes"]), np.asarray(ref["probes"])
-    rms = np.sqrt(np.mean(np.sum(u_ref ** 2, axis=1)))
-    err = float(np.sqrt(np.mean(np.sum((u - u_ref) ** 2, axis=1))))
-    return {"peak_error": (row["peak_N"] - peak) / peak,
-            "time_course_error": float(np.max(np.abs(np.asarray(row["forces"]) - F_ref)) / peak),
-            "displacement_error": err / rms, "displacement_error_mm": 1e3 * err,
-            "displacement_ref_rms_mm": 1e3 * rms}
 
 
 def main():

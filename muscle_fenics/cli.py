@@ -1,6 +1,7 @@
 """Command line: ``muscle-fenics run SCENE.toml --out DIR [--set key=value]... [--quiet]``,
-``muscle-fenics check SCENE.toml`` (validate, rasterise, report) and ``muscle-fenics schema``
-(every scene key with its default).
+``muscle-fenics check SCENE.toml`` (validate, rasterise, report), ``muscle-fenics schema``
+(every scene key with its default) and ``muscle-fenics bench --out DIR [--quick]`` (the
+speed/accuracy sweep).
 
 Bad input (scene keys, surface files, points outside the grid) is reported as one line on
 stderr naming the key and value, with exit status 2; a run that fails numerically writes its
@@ -28,6 +29,12 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("--set", dest="overrides", action="append", default=[],
                        metavar="KEY=VALUE")
     sub.add_parser("schema", help="print every scene key with its default (markdown)")
+    bench = sub.add_parser("bench", help="the speed/accuracy sweep (muscle_fenics/bench.py)")
+    bench.add_argument("--out", type=Path, required=True, help="output folder")
+    bench.add_argument("--arch", default="parallel", choices=["parallel", "pennate", "bipennate"])
+    bench.add_argument("--quick", action="store_true", help="3 grids × 2 schemes, 1 repeat")
+    bench.add_argument("--repeats", type=int, default=None)
+    bench.add_argument("--t-end", type=float, default=0.2, help="protocol end time, s")
     return p
 
 
@@ -52,6 +59,12 @@ def main(argv: list[str] | None = None) -> int:
         from muscle_fenics.scene import schema_markdown
 
         print(schema_markdown())
+        return 0
+    if args.command == "bench":
+        from muscle_fenics.bench import run_bench
+
+        run_bench(args.out, args.arch, args.quick, args.repeats, args.t_end)
+        print(f"wrote {args.out}/bench.json, bench.md, pareto.png")
         return 0
     from muscle_fenics.embedding import EmbeddingError
     from muscle_fenics.scene import SceneError, load_scene

@@ -133,3 +133,21 @@ def test_wire_model_cli(tmp_path):
                    "activation.constant=0.6")
     assert summary["models"] == ["wire"]
     assert summary["peak_tendon_force_N"] == pytest.approx(0.6 * 1000.0)
+
+
+@pytest.mark.skip_in_parallel
+def test_bench_quick_writes_the_trade(tmp_path):
+    """``muscle-fenics bench --quick`` (shortened protocol): rows with the contract keys, the
+    markdown table and the pareto plot."""
+    status = main(["bench", "--out", str(tmp_path), "--quick", "--t-end", "0.02"])
+    assert status == 0
+    rows = json.loads((tmp_path / "bench.json").read_text())
+    keys = {"n_cells", "scheme", "dt", "steps_per_s", "force_error", "displacement_error",
+            "peak_rss_mb"}
+    assert all(keys <= set(r) for r in rows)
+    embedded = [r for r in rows if r["model"] == "embedded"]
+    assert {r["scheme"] for r in embedded} == {"linearized", "newton"}
+    assert min(r["n_cells"] for r in embedded) <= 2 and len(embedded) == 6
+    assert all(r["steps_per_s"] > 0 and r["peak_rss_mb"] > 50 for r in rows)
+    assert (tmp_path / "pareto.png").stat().st_size > 5_000
+    assert "| reference" in (tmp_path / "bench.md").read_text()

@@ -1,0 +1,215 @@
+"""The speed/accuracy trade: ``muscle-fenics bench --out DIR [--quick] [--arch A]``.
+
+One protocol for every model (also the verification suite's, benchmarks/verification.py): the
+shipped scene of the architecture, both tendon ends fixed, isometric, activation ramped
+0 → 0.5 in 0.1 s and held to 0.2 s. The sweep runs the embedded model over grid resolutions,
+schemes (``linearized`` / ``newton``), time steps and segments per fiber, and the fine
+reference once; each case runs in its own process (so that its peak memory is its own), is
+repeated, and reports
+
+- ``steps_per_s``: the median over the repeats of steps / stepping wall time (set-up and form
+  compilation excluded), one core;
+- ``peak_rss_mb``: the process's peak resident memory;
+- ``force_error``: |F(t_end) − F_ref(t_end)| / F_ref(t_end), the reference at
+  ``reference.cell_size`` (4 mm; 8 mm with ``--quick``);
+- ``displacement_error``: RMS |u − u_ref| over 27 belly probes / RMS |u_ref|.
+
+Writes DIR/bench.json (a list of rows), DIR/bench.md and DIR/pareto.png (error against time per
+step, one curve per scheme). ``--quick`` (3 grids × 2 schemes, one repeat, a coarse reference)
+finishes in well under 3 minutes on this machine.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
+PROTOCOL = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.2",
+            "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "output.fields_every=0"]
+VARIANTS = {
+    # the paper's aponeurosis (200 kPa, 1 mm) stops the fine pennate models (README
+    # "Findings"): the trade is measured with a tendon-like one, 200 MPa
+    "parallel": [],
+    "pennate": ["membrane.youngs_modulus=2e8"],
+    "bipennate": ["membrane.youngs_modulus=2e8"],
+}
+
+
+def probe_points(scene, surface) -> np.ndarray:
+    """27 points inside the belly: template u ∈ {0.2, 0.5, 0.8}, v, w ∈ {0.25, 0.5, 0.75}."""
+    from muscle_fenics.simulation import make_morph
+
+    morph = make_morph(scene, surface)
+    g = np.array([0.2, 0.5, 0.8])
+    c = np.array([0.25, 0.5, 0.75])
+    U, V, W = np.meshgrid(g, c, c, indexing="ij")
+    return morph(np.stack([U, V, W], -1).reshape(-1, 3))
+
+
+def run_protocol(arch: str, overrides: list[str]) -> dict:
+    """One run of the protocol: force over time, probe displacements at the end, timings."""
+    from muscle_fenics.probes import probe
+    from muscle_fenics.scene import load_scene
+    from muscle_fenics.simulation import build
+    from muscle_fenics.stepper import StepFailure
+
+    scene = load_scene(SCENES / f"{arch}.toml", PROTOCOL + VARIANTS[arch] + overrides)
+    t0 = time.perf_counter()
+    sim = build(scene)
+    setup = time.perf_counter() - t0
+    n = round(scene.solver.t_end / scene.solver.dt)
+    times, forces = [], []
+    status, message = "ok", ""
+    t0 = time.perf_counter()
+    try:
+        for k in range(n):
+            for rep in sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt):
+                times.append(rep.t)
+                forces.append(sim.boundary.end_forces(rep.internal_force)["insertion"])
+    except StepFailure as exc:
+        status, message = "failed", str(exc)
+        n = max(len(times), 1)
+    wall = time.perf_counter() - t0
+    u = probe(sim.u, probe_points(scene, sim.surface))
+    return {"status": status, "message": message, "n_cells": sim.grid.raster.n_cells,
+            "n_dofs": sim.n_dofs, "setup_s": setup,
+            "ms_per_step": 1e3 * wall / n, "steps_per_s": n / wall, "times": times,
+            "forces": forces, "peak_N": float(np.max(np.abs(forces), initial=0.0)),
+            "probes": u.tolist(),
+            "newton": sim.stepper.total_newton, "F0_N": sim.plan.F0 if sim.plan else 0.0}
+
+
+def compare(row: dict, ref: dict) -> dict:
+    """Force (peak, final, time course) and probe-displacement errors of ``row`` against
+    ``ref``."""
+    F_ref = np.interp(row["times"], ref["times"], ref["forces"])
+    peak = ref["peak_N"]
+    u, u_ref = np.asarray(row["probes"]), np.asarray(ref["probes"])
+    rms = np.sqrt(np.mean(np.sum(u_ref ** 2, axis=1)))
+    err = float(np.sqrt(np.mean(np.sum((u - u_ref) ** 2, axis=1))))
+    return {"peak_error": (row["peak_N"] - peak) / peak,
+            "force_error": abs(row["forces"][-1] - ref["forces"][-1]) / abs(ref["forces"][-1]),
+            "time_course_error": float(np.max(np.abs(np.asarray(row["forces"]) - F_ref)) / peak),
+            "displacement_error": err / rms, "displacement_error_mm": 1e3 * err,
+            "displacement_ref_rms_mm": 1e3 * rms}
+
+
+def _case_in_subprocess(arch: str, overrides: list[str]) -> dict:
+    cmd = [sys.executable, "-m", "muscle_fenics.bench", "--case", arch, *overrides]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench case {arch} {overrides} failed: {proc.stderr[-1500:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def sweep(quick: bool) -> list[tuple[str, list[str]]]:
+    """(label, overrides) of the embedded cases."""
+    grids = (1, 18, 80) if quick else (1, 18, 80, 608)
+    cases = [(f"{c} cells, {s}", [f"grid.cells={c}", f"solver.scheme={s}"])
+             for c in grids for s in ("linearized", "newton")]
+    if not quick:
+        cases += [("18 cells, linearized, dt 2 ms", ["grid.cells=18", "solver.scheme=linearized",
+                                                    "solver.dt=0.002"]),
+                  ("18 cells, linearized, 10 segments", ["grid.cells=18",
+                                                         "solver.scheme=linearized",
+                                                         "fibers.segments_per_fiber=10"])]
+    return cases
+
+
+def run_bench(out: Path, arch: str, quick: bool, repeats: int | None = None,
+              t_end: float = 0.2) -> list[dict]:
+    """The sweep (see the module docstring); ``t_end`` shortens the protocol (smoke tests)."""
+    out.mkdir(parents=True, exist_ok=True)
+    repeats = repeats or (1 if quick else 3)
+    h = 0.008 if quick else 0.004
+    end = [f"solver.t_end={t_end}"]
+    ref = _case_in_subprocess(arch, ["model.kind=reference", f"reference.cell_size={h}", *end])
+    if ref["status"] != "ok":
+        raise RuntimeError(f"the reference failed: {ref['message']}")
+    rows = [{"case": f"reference h = {1e3 * h:g} mm", "model": "reference", "arch": arch,
+             "scheme": "newton", "dt": 0.005, "status": "ok", **_summary(ref),
+             "force_error": 0.0, "displacement_error": 0.0}]
+    for label, overrides in sweep(quick):
+        runs = [_case_in_subprocess(arch, [*overrides, *end]) for _ in range(repeats)]
+        r = runs[0]
+        r["steps_per_s"] = float(np.median([x["steps_per_s"] for x in runs]))
+        r["ms_per_step"] = 1e3 / r["steps_per_s"]
+        r["peak_rss_mb"] = max(x["peak_rss_mb"] for x in runs)
+        scheme = next(o.split("=")[1] for o in overrides if o.startswith("solver.scheme"))
+        dt = next((float(o.split("=")[1]) for o in overrides if o.startswith("solver.dt")),
+                  0.005)
+        errors = compare(r, ref) if r["status"] == "ok" else {
+            "force_error": None, "displacement_error": None, "message": r["message"]}
+        rows.append({"case": label, "model": "embedded", "arch": arch, "scheme": scheme,
+                     "dt": dt, "status": r["status"], **_summary(r), **errors})
+        print(f"{label:40s} {r['n_cells']:4d} hexes {r['steps_per_s']:8.1f} steps/s "
+              + (f"force error {100 * rows[-1]['force_error']:5.1f} %" if r["status"] == "ok"
+                 else f"failed: {r['message']}"), flush=True)
+    (out / "bench.json").write_text(json.dumps(rows, indent=1))
+    _markdown(rows, out / "bench.md")
+    _pareto(rows, out / "pareto.png")
+    return rows
+
+
+def _summary(r: dict) -> dict:
+    return {k: r[k] for k in ("n_cells", "n_dofs", "steps_per_s", "ms_per_step",
+                              "peak_rss_mb", "peak_N")}
+
+
+def _markdown(rows: list[dict], path: Path) -> None:
+    lines = ["| case | cells | dofs | scheme | dt (s) | steps/s | ms/step | peak RSS (MB) | "
+             "force error | displacement error |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        errors = (f"{100 * r['force_error']:.1f} % | {100 * r['displacement_error']:.0f} %"
+                  if r["status"] == "ok" else f"failed ({r['message'][:60]}…) | —")
+        lines.append(f"| {r['case']} | {r['n_cells']} | {r['n_dofs']} | {r['scheme']} | "
+                     f"{r['dt']:g} | {r['steps_per_s']:.1f} | {r['ms_per_step']:.1f} | "
+                     f"{r['peak_rss_mb']:.0f} | {errors} |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _pareto(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for scheme, style in (("linearized", "o-"), ("newton", "s--")):
+        pts = sorted((r["ms_per_step"], max(r["force_error"], 1e-4), r["n_cells"])
+                     for r in rows if r["model"] == "embedded" and r["scheme"] == scheme
+                     and r["status"] == "ok")
+        if pts:
+            ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, label=scheme)
+            for x, y, c in pts:
+                ax.annotate(str(c), (x, y), fontsize=7)
+    ref = next(r for r in rows if r["model"] == "reference")
+    ax.axvline(ref["ms_per_step"], color="k", lw=0.8, ls=":", label=ref["case"])
+    ax.set_xlabel("wall time per step (ms, one core)")
+    ax.set_ylabel("tendon force error vs reference")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _case_main(argv: list[str]) -> None:
+    arch, overrides = argv[0], argv[1:]
+    r = run_protocol(arch, overrides)
+    r["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(json.dumps(r))
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--case"]:
+        import logging
+
+        logging.getLogger().addFilter(lambda record: record.levelno >= logging.WARNING)
+        _case_main(sys.argv[2:])
