@@ -24,6 +24,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE", help="override a scene key (TOML value)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--tolerance", type=float, default=None,
+                     help="pick the coarsest grid whose peak tendon force is within this "
+                          "relative error of the reference (calibrated once, cached)")
     check = sub.add_parser("check", help="validate a scene and print its grid")
     check.add_argument("scene", type=Path)
     check.add_argument("--set", dest="overrides", action="append", default=[],
@@ -100,6 +103,22 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"ok: wire model, peak force {summary['peak_tendon_force_N']:.6g} N; "
                       f"results in {args.out}/")
             return 0
+        if args.tolerance is not None:
+            from mpi4py import MPI
+
+            from muscle_fenics.autores import calibrate, choose
+
+            if not 0 < args.tolerance < 1:
+                return _fail(f"--tolerance = {args.tolerance}: must be in (0, 1)")
+            from muscle_fenics.autores import CalibrationError
+
+            try:
+                row, why = choose(calibrate(scene, MPI.COMM_WORLD), args.tolerance)
+            except CalibrationError as exc:
+                return _fail(f"{args.scene}: --tolerance {args.tolerance}: {exc}")
+            if MPI.COMM_WORLD.rank == 0:
+                print(f"auto-resolution: {why}", flush=True)
+            scene = load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}"])
         from muscle_fenics.simulation import build
 
         sim = build(scene)

@@ -151,3 +151,34 @@ def test_bench_quick_writes_the_trade(tmp_path):
     assert all(r["steps_per_s"] > 0 and r["peak_rss_mb"] > 50 for r in rows)
     assert (tmp_path / "pareto.png").stat().st_size > 5_000
     assert "| reference" in (tmp_path / "bench.md").read_text()
+
+
+@pytest.mark.skip_in_parallel
+def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monkeypatch,
+                                                                  capsys):
+    """--tolerance calibrates against the reference once (then from the cache) and runs the
+    coarsest candidate grid whose peak force error is within the tolerance."""
+    from muscle_fenics.autores import choose
+
+    monkeypatch.setenv("MUSCLE_FENICS_CACHE", str(tmp_path / "cache"))
+    args = ["run", str(SCENES / "parallel.toml"), "--quiet", "--tolerance", "0.05",
+            "--set", "solver.t_end=0.02", "--set", "reference.cell_size=0.014",
+            "--set", "output.fields_every=0", "--set", "activation.constant=0.5"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    first = capsys.readouterr().out
+    assert "auto-resolution: grid.cells = " in first and "calibrated now" in first
+    table_file = next((tmp_path / "cache").glob("calibration-*.json"))
+    table = json.loads(table_file.read_text())
+    row, _ = choose(table, 0.05)
+    coarser = [r for r in table["rows"] if r["n_cells"] is not None
+               and r["n_cells"] < row["n_cells"]]
+    assert row["error"] <= 0.05 and all(r["error"] > 0.05 for r in coarser)
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["n_cells"] == row["n_cells"]
+    assert main([*args, "--out", str(tmp_path / "b")]) == 0
+    assert "cached" in capsys.readouterr().out
+    # no activation before t_end: nothing to calibrate against, a clear error
+    status = main(["run", str(SCENES / "parallel.toml"), "--quiet", "--tolerance", "0.05",
+                   "--out", str(tmp_path / "c"), "--set", "solver.t_end=0.01",
+                   "--set", "reference.cell_size=0.014", "--set", "activation.constant=0.0"])
+    assert status == 2 and "nothing to calibrate against" in capsys.readouterr().err

@@ -1,0 +1,128 @@
+"""Auto-resolution: the coarsest grid whose tendon force is within a tolerance of the reference.
+
+``muscle-fenics run SCENE --tolerance 0.02`` calibrates once per scene: the scene is run with
+its own physics — its activation, Δt and materials, with ``newton`` and to
+t_end = min(t_end, 0.2 s) — on the fine reference (``reference.cell_size``) and on the
+embedded grids ``grid.cells`` ∈ CANDIDATES; the relative peak-force error of each grid is
+stored in ``calibration.json`` in the cache folder (``$MUSCLE_FENICS_CACHE``, default
+``~/.cache/muscle_fenics``) under a hash of the scene's physics (everything but the grid,
+solver scheme and output keys). The coarsest candidate whose error is below the tolerance is
+chosen (the finest if none is), and the run uses it. The coarse error is not monotone in the
+hex count (README "Coarse against fine"), hence a measured table rather than a rate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+
+CANDIDATES = (1, 18, 40, 80, 150, 300, 608)
+"""``grid.cells`` tried (1 to 640 hexes on the typical muscle)."""
+CALIBRATION_END = 0.2
+
+
+class CalibrationError(RuntimeError):
+    """A calibration that cannot give an answer (no force to compare, every grid failed)."""
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("MUSCLE_FENICS_CACHE", Path.home() / ".cache" / "muscle_fenics"))
+
+
+def physics_key(scene) -> str:
+    """A hash of what the calibration depends on (not the grid, scheme, output)."""
+    d = dataclasses.asdict(scene)
+    for k in ("grid", "output", "path"):
+        d.pop(k, None)
+    d["solver"] = {k: v for k, v in d["solver"].items() if k not in ("scheme", "pc_lag")}
+    d["geometry_file"] = str(scene.surface_file) if scene.geometry.file else None
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _peak(scene, overrides: list[str], comm) -> tuple[float, int]:
+    from muscle_fenics.scene import apply_overrides, scene_from_dict
+    from muscle_fenics.simulation import build
+
+    data = apply_overrides(_as_dict(scene), overrides)
+    s = scene_from_dict(data, scene.path)
+    sim = build(s, comm)
+    n = max(1, round(s.solver.t_end / s.solver.dt))
+    peak = 0.0
+    for k in range(n):
+        for rep in sim.stepper.advance(k * s.solver.dt, (k + 1) * s.solver.dt):
+            peak = max(peak, abs(sim.boundary.end_forces(rep.internal_force)["insertion"]))
+    return peak, sim.grid.raster.n_cells
+
+
+def _as_dict(scene) -> dict:
+    d = dataclasses.asdict(scene)
+    d.pop("path", None)
+
+    def clean(x):
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items() if v is not None}
+        if isinstance(x, tuple):
+            return [clean(v) for v in x]
+        if hasattr(x, "value"):  # enums
+            return x.value
+        return x
+
+    return clean(d)
+
+
+def calibrate(scene, comm) -> dict:
+    """The calibration table of ``scene`` (computed, or read from the cache)."""
+    path = cache_dir() / f"calibration-{physics_key(scene)}.json"
+    if path.exists():
+        table = json.loads(path.read_text())
+        table["cached"] = str(path)
+        return table
+    end = min(scene.solver.t_end, CALIBRATION_END)
+    common = ["solver.scheme=newton", f"solver.t_end={end}", "output.fields_every=0"]
+    ref, ref_cells = _peak(scene, common + ["model.kind=reference"], comm)
+    if not ref > 0:
+        raise CalibrationError(f"the reference's peak tendon force up to t = {end} s is "
+                               f"{ref:.3g} N: nothing to calibrate against (no activation?)")
+    rows = []
+    for cells in CANDIDATES:
+        try:
+            peak, n = _peak(scene, common + [f"grid.cells={cells}"], comm)
+            rows.append({"grid_cells": cells, "n_cells": n, "peak_N": peak,
+                         "error": abs(peak - ref) / ref})
+        except Exception as exc:  # a failed candidate is a row, not a crash
+            rows.append({"grid_cells": cells, "n_cells": None, "peak_N": None, "error": None,
+                         "message": f"{type(exc).__name__}: {exc}"})
+    table = {"reference_peak_N": ref, "reference_cells": ref_cells,
+             "reference_cell_size_m": scene.reference.cell_size, "t_end_s": end, "rows": rows}
+    if comm.rank == 0:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(table, indent=1))
+    table["cached"] = None
+    return table
+
+
+def choose(table: dict, tolerance: float) -> tuple[dict, str]:
+    """(row, explanation) of the coarsest candidate within ``tolerance``."""
+    ok = [r for r in table["rows"] if r["error"] is not None and r["error"] <= tolerance]
+    if ok:
+        row = min(ok, key=lambda r: r["n_cells"])
+        why = (f"the coarsest grid within {100 * tolerance:g} %: peak force "
+               f"{row['peak_N']:.4g} N against the reference's {table['reference_peak_N']:.4g} N "
+               f"({100 * row['error']:.2f} %)")
+    else:
+        done = [r for r in table["rows"] if r["error"] is not None]
+        if not done:
+            raise CalibrationError("every candidate grid failed: " + "; ".join(
+                f"{r['grid_cells']}: {r.get('message', '')}" for r in table["rows"]))
+        row = max(done, key=lambda r: r["n_cells"])
+        why = (f"no candidate is within {100 * tolerance:g} %; the finest has "
+               f"{100 * row['error']:.2f} %")
+    errors = ", ".join(f"{r['n_cells']}: {100 * r['error']:.1f} %" for r in table["rows"]
+                       if r["error"] is not None)
+    src = f"cached {table['cached']}" if table.get("cached") else "calibrated now"
+    return row, (f"grid.cells = {row['grid_cells']} ({row['n_cells']} hexes), {why}; "
+                 f"errors by hexes {errors} ({src}, reference {table['reference_cells']} "
+                 f"tetrahedra, t_end {table['t_end_s']} s)")
