@@ -35,6 +35,11 @@ CASES = [  # (name, overrides, keep the fibers, springs and membrane)
      ["solver.scheme=linearized", "solver.max_residual_growth=0", "membrane.enabled=false"],
      True),
     ("bipennate 150×20, newton", ["solver.scheme=newton", "membrane.enabled=false"], True),
+    ("bipennate 150×20, no springs, linearized",
+     ["solver.scheme=linearized", "membrane.enabled=false", "tendon_springs.enabled=false"], True),
+    ("bipennate 150×20, no springs, fv none, linearized",
+     ["solver.scheme=linearized", "membrane.enabled=false", "tendon_springs.enabled=false",
+      "fibers.force_velocity=none"], True),
     ("bare matrix, linearized", ["solver.scheme=linearized"], False),
     ("bare matrix, newton", ["solver.scheme=newton"], False),
 ]
@@ -70,11 +75,13 @@ def main():
     rows = []
     for name, overrides, with_fibers in CASES:
         median, rates, info = measure(overrides, with_fibers, args.steps, args.repeats)
-        rows.append({"case": name, "steps_per_s": median, "repeats": rates, **info})
+        scheme = next(o.split("=")[1] for o in overrides if o.startswith("solver.scheme"))
+        rows.append({"case": name, "scheme": scheme, "steps_per_s": median, "repeats": rates,
+                     **info})
         print(f"{name:32s} {median:7.1f} steps/s  {info}", flush=True)
     bare = {"linearized": rows[-2]["steps_per_s"], "newton": rows[-1]["steps_per_s"]}
     for r in rows:
-        r["cost_vs_bare_matrix"] = bare[r["case"].split(", ")[1]] / r["steps_per_s"]
+        r["cost_vs_bare_matrix"] = bare[r["scheme"]] / r["steps_per_s"]
     meta = {"machine": platform.processor() or platform.machine(), "python":
             platform.python_version(), "date": time.strftime("%Y-%m-%d"), "ranks": 1}
     (args.out / "bench.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
