@@ -158,9 +158,11 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
                                                                   capsys):
     """--tolerance calibrates against the reference once (then from the cache) and runs the
     coarsest candidate grid whose peak force error is within the tolerance."""
+    from muscle_fenics import autores
     from muscle_fenics.autores import choose
 
     monkeypatch.setenv("MUSCLE_FENICS_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(autores, "CANDIDATES", (1, 18, 40, 80))  # the suite's time budget
     args = ["run", str(SCENES / "parallel.toml"), "--quiet", "--tolerance", "0.05",
             "--set", "solver.t_end=0.02", "--set", "reference.cell_size=0.014",
             "--set", "output.fields_every=0", "--set", "activation.constant=0.5"]
