@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.bench import PROTOCOL, VARIANTS, compare
+from muscle_fenics.bench import VARIANTS, compare
 from muscle_fenics.bench import run_protocol as run
 
 REFERENCE_SIZES = (0.010, 0.008, 0.006, 0.0045)
@@ -41,15 +41,14 @@ def main():
     parser.add_argument("--quick", action="store_true",
                         help="smoke run: two coarse references, one grid, 4 steps")
     args = parser.parse_args()
-    global REFERENCE_SIZES, GRIDS
+    sizes, grids_cells, end = REFERENCE_SIZES, GRIDS, []
     if args.quick:
-        REFERENCE_SIZES, GRIDS = (0.014, 0.012), (18,)
-        PROTOCOL[2] = "solver.t_end=0.02"
+        sizes, grids_cells, end = (0.014, 0.012), (18,), ["solver.t_end=0.02"]
     args.out.mkdir(parents=True, exist_ok=True)
     for arch in [] if args.report else args.arch:
         refs = []
-        for h in REFERENCE_SIZES:
-            r = run(arch, ["model.kind=reference", f"reference.cell_size={h}"])
+        for h in sizes:
+            r = run(arch, ["model.kind=reference", f"reference.cell_size={h}", *end])
             r["cell_size_m"] = h
             refs.append(r)
             print(f"{arch} reference h={h * 1e3:.1f} mm: {r['n_cells']} cells, peak "
@@ -61,8 +60,8 @@ def main():
         if len(diffs) >= 2 and min(diffs) > 0:
             rate = float(np.polyfit(np.log(sizes), np.log(diffs), 1)[0])
         grids = []
-        for cells in GRIDS:
-            r = run(arch, [f"grid.cells={cells}"])
+        for cells in grids_cells:
+            r = run(arch, [f"grid.cells={cells}", *end])
             r.update(compare(r, finest))
             grids.append(r)
             print(f"{arch} embedded {r['n_cells']} hexes: peak {r['peak_N']:.3f} N "
@@ -70,8 +69,6 @@ def main():
                   f"{100 * r['time_course_error']:.1f} %, displacement "
                   f"{100 * r['displacement_error']:.1f} %, "
                   f"{r['ms_per_step']:.1f} ms/step", flush=True)
-        for r in refs[:-1]:
-            r.update(compare(r, finest))
         result = {"reference": refs, "embedded": grids, "reference_rate": rate,
                   "wire_peak_N": 0.5 * finest["F0_N"], "overrides": VARIANTS[arch]}
         (args.out / f"verification_{arch}.json").write_text(json.dumps(result, indent=1))

@@ -42,54 +42,38 @@ def physics_key(scene) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _peak(scene, overrides: list[str], comm) -> tuple[float, int]:
-    from muscle_fenics.scene import apply_overrides, scene_from_dict
-    from muscle_fenics.simulation import build
+def _peak(scene_path: Path, overrides: list[str], comm) -> tuple[float, int]:
+    """(peak insertion force, hexes or tetrahedra) of the scene with ``overrides``."""
+    from muscle_fenics.bench import run_scene
 
-    data = apply_overrides(_as_dict(scene), overrides)
-    s = scene_from_dict(data, scene.path)
-    sim = build(s, comm)
-    n = max(1, round(s.solver.t_end / s.solver.dt))
-    peak = 0.0
-    for k in range(n):
-        for rep in sim.stepper.advance(k * s.solver.dt, (k + 1) * s.solver.dt):
-            peak = max(peak, abs(sim.boundary.end_forces(rep.internal_force)["insertion"]))
-    return peak, sim.grid.raster.n_cells
+    r = run_scene(scene_path, overrides, comm)
+    if r["status"] != "ok":
+        raise RuntimeError(r["message"])
+    return r["peak_N"], r["n_cells"]
 
 
-def _as_dict(scene) -> dict:
-    d = dataclasses.asdict(scene)
-    d.pop("path", None)
+def calibrate(scene_path: Path, overrides: list[str], comm) -> dict:
+    """The calibration table of the scene file with ``overrides`` (computed, or read from
+    the cache)."""
+    from muscle_fenics.scene import load_scene
 
-    def clean(x):
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items() if v is not None}
-        if isinstance(x, tuple):
-            return [clean(v) for v in x]
-        if hasattr(x, "value"):  # enums
-            return x.value
-        return x
-
-    return clean(d)
-
-
-def calibrate(scene, comm) -> dict:
-    """The calibration table of ``scene`` (computed, or read from the cache)."""
+    scene = load_scene(scene_path, overrides)
     path = cache_dir() / f"calibration-{physics_key(scene)}.json"
     if path.exists():
         table = json.loads(path.read_text())
         table["cached"] = str(path)
         return table
     end = min(scene.solver.t_end, CALIBRATION_END)
-    common = ["solver.scheme=newton", f"solver.t_end={end}", "output.fields_every=0"]
-    ref, ref_cells = _peak(scene, common + ["model.kind=reference"], comm)
+    common = [*overrides, "solver.scheme=newton", f"solver.t_end={end}",
+              "output.fields_every=0"]
+    ref, ref_cells = _peak(scene_path, common + ["model.kind=reference"], comm)
     if not ref > 0:
         raise CalibrationError(f"the reference's peak tendon force up to t = {end} s is "
                                f"{ref:.3g} N: nothing to calibrate against (no activation?)")
     rows = []
     for cells in CANDIDATES:
         try:
-            peak, n = _peak(scene, common + [f"grid.cells={cells}"], comm)
+            peak, n = _peak(scene_path, common + [f"grid.cells={cells}"], comm)
             rows.append({"grid_cells": cells, "n_cells": n, "peak_N": peak,
                          "error": abs(peak - ref) / ref})
         except Exception as exc:  # a failed candidate is a row, not a crash

@@ -54,15 +54,21 @@ def probe_points(scene, surface) -> np.ndarray:
 
 
 def run_protocol(arch: str, overrides: list[str]) -> dict:
-    """One run of the protocol: force over time, probe displacements at the end, timings."""
+    """One run of the protocol on the shipped scene of ``arch``."""
+    return run_scene(SCENES / f"{arch}.toml", PROTOCOL + VARIANTS[arch] + overrides)
+
+
+def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
+    """Step a scene to its t_end in memory (no output files): force over time, probe
+    displacements at the end, timings; a step failure ends it with ``status = "failed"``."""
     from muscle_fenics.probes import probe
     from muscle_fenics.scene import load_scene
     from muscle_fenics.simulation import build
     from muscle_fenics.stepper import StepFailure
 
-    scene = load_scene(SCENES / f"{arch}.toml", PROTOCOL + VARIANTS[arch] + overrides)
+    scene = load_scene(path, overrides)
     t0 = time.perf_counter()
-    sim = build(scene)
+    sim = build(scene, comm)
     setup = time.perf_counter() - t0
     n = round(scene.solver.t_end / scene.solver.dt)
     times, forces = [], []

@@ -113,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
             from muscle_fenics.autores import CalibrationError
 
             try:
-                row, why = choose(calibrate(scene, MPI.COMM_WORLD), args.tolerance)
+                row, why = choose(calibrate(args.scene, args.overrides, MPI.COMM_WORLD),
+                                  args.tolerance)
             except CalibrationError as exc:
                 return _fail(f"{args.scene}: --tolerance {args.tolerance}: {exc}")
             if MPI.COMM_WORLD.rank == 0:

@@ -9,13 +9,15 @@ the grid as
     R_i += Σ_a N_a,i r_a,                     (Jᵀ r)
     A_ij += Σ_{a,b} N_a,i N_b,j K_ab          (Jᵀ K J)
 
-for the nodes i, j of the vertices' hexes. Per element the nodes of its vertices are merged
-first (a triangle inside one hex touches 8 × 8 node pairs, not 9 × 64), so the weights
-G_a,i G_b,j from vertex-pair tangents to node-pair blocks form a sparse matrix S built once: a
-Jacobian update is one compiled product S·K and one ``setValuesBlockedIJV`` call with global
-indices. Where the vertex tangents have the form K_ab = s_a s_b K (a two-node line element,
-s = (−1, +1)), S acts on one K per element with weights g_i g_j, g = Σ_a s_a G_a ("collapsed":
-4× fewer weights).
+for the nodes i, j of the vertices' cells. Per element the nodes of its vertices are merged
+first (a triangle inside one hex touches 8 × 8 node pairs, not 9 × 64), with merged weights
+G_a,i. A Jacobian update is then one compiled sparse product S·H, built once, and one
+``setValuesBlockedIJV`` call with global indices:
+
+- general elements (triangles): H_aj = Σ_b K_ab G_b,j per element first ("folded"), then
+  block(i, j) = Σ_a G_a,i H_aj — m·k² weights per element instead of m²·k²;
+- line elements, whose tangents are K_ab = s_a s_b K with s = (−1, +1) ("collapsed"): H = K,
+  block(i, j) = g_i g_j K with g = Σ_a s_a G_a, one K per element.
 
 MPI: every rank knows all vertex positions (one allreduce of the owned points' J u) and
 evaluates all elements identically; each rank adds Jᵀ r for the vertices it owns, and the
@@ -25,7 +27,7 @@ pattern once (serially all of them; under MPI those whose column is not on the r
 allocated by PETSc at the first assembly).
 
 The loops are numba-compiled (``cache=True``); measured on the bipennate scene (150 × 20
-segments, 20 hexes) S·K takes 0.4 ms against 1.0 ms for scipy's sparse product.
+segments, 20 hexes) the lines' S·K takes 0.4 ms against 1.0 ms for scipy's sparse product.
 """
 
 from __future__ import annotations
@@ -37,40 +39,9 @@ import numpy as np
 import scipy.sparse
 from mpi4py import MPI
 
-from muscle_fenics.embedding import Embedding
+from muscle_fenics.embedding import Embedding, csr_gather
 from muscle_fenics.petsc import ADD
 from muscle_fenics.state import StepState
-
-
-@numba.njit(cache=True)
-def _gather(out, rows, N, dofs, u3):
-    """out[rows[r]] += Σ_k N[r, k] u3[dofs[r, k]]: J u for the owned points."""
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        for k in range(N.shape[1]):
-            w = N[r, k]
-            d = dofs[r, k]
-            out[i, 0] += w * u3[d, 0]
-            out[i, 1] += w * u3[d, 1]
-            out[i, 2] += w * u3[d, 2]
-
-
-@numba.njit(cache=True)
-def _csr_gather(indptr, indices, data, X, out):
-    """out[r] += Σ_j data[j] X[indices[j]] over CSR row r, X and out (·, 3): each row sums in
-    registers (a scatter into the few nodes of a coarse grid serialises on its stores: 4×
-    slower, measured)."""
-    for r in range(indptr.shape[0] - 1):
-        a0 = a1 = a2 = 0.0
-        for j in range(indptr[r], indptr[r + 1]):
-            w = data[j]
-            c = indices[j]
-            a0 += w * X[c, 0]
-            a1 += w * X[c, 1]
-            a2 += w * X[c, 2]
-        out[r, 0] += a0
-        out[r, 1] += a1
-        out[r, 2] += a2
 
 
 @numba.njit(cache=True)
@@ -148,7 +119,7 @@ class EmbeddedElements:
         self.emb = Embedding(V, self.points, what=what, tolerance=tolerance)
         n = len(self.points)
         imap = V.dofmap.index_map
-        # every point's 8 global node indices and shape values, known on every rank
+        # every point's global node indices and shape values, known on every rank
         n_shape = self.emb.N.shape[1]  # 8 (Q1 hex), 4 or 10 (P1, P2 tetrahedron)
         self.n_shape = n_shape
         dofs = np.zeros((n, n_shape), dtype=np.int64)
@@ -161,12 +132,11 @@ class EmbeddedElements:
         self.owned_mask[self.emb.owned] = True
         self.row_of_point = np.full(n, -1, dtype=np.int64)
         self.row_of_point[self.emb.owned] = np.arange(len(self.emb.owned))
-        self._N = np.ascontiguousarray(self.emb.N, dtype=np.float64)
-        self._dofs = np.ascontiguousarray(self.emb.dofs, dtype=np.int64)
-        self._owned = np.ascontiguousarray(self.emb.owned, dtype=np.int64)
         self._jacobian_map = None
         self._previous = None
+        self._cache = None
         # residual path, two CSR gathers: element-vertex forces → owned points → local nodes
+        # (the second is the embedding's Jᵀ)
         m_v = self.elements.shape[1]
         row = self.row_of_point[self.elements]  # (e, m)
         ev = np.flatnonzero(row.ravel() >= 0)
@@ -177,23 +147,31 @@ class EmbeddedElements:
             vals = np.asarray(collapse_signs, dtype=np.float64)[ev % m_v]
         n_cols = len(self.elements) * (m_v if collapse_signs is None else 1)
         self._vertex_to_point = scipy.sparse.csr_matrix(
-            (vals, (row.ravel()[ev], cols)), shape=(len(self._owned), n_cols))
-        n_local_nodes = imap.size_local + imap.num_ghosts
-        self._point_to_node = scipy.sparse.csr_matrix(
-            (self._N.ravel(), (self._dofs.ravel(),
-                               np.repeat(np.arange(len(self._owned)), n_shape))),
-            shape=(n_local_nodes, len(self._owned)))
+            (vals, (row.ravel()[ev], cols)), shape=(len(self.emb.owned), n_cols))
 
     # ------------------------------------------------------------------ kinematics
     def positions(self, u_local: np.ndarray) -> np.ndarray:
         """x = X + J u for every point, (n, 3), on every rank (collective under MPI)."""
+        owned = self.emb.positions(u_local)
         if self.comm.size == 1:
-            out = self.points.copy()
-            _gather(out, self._owned, self._N, self._dofs, u_local.reshape(-1, 3))
-            return out
+            return self.points + owned
         out = np.zeros((len(self.points), 3))
-        _gather(out, self._owned, self._N, self._dofs, u_local.reshape(-1, 3))
+        out[self.emb.owned] = owned
         return self.points + self.comm.allreduce(out, op=MPI.SUM)
+
+    def cached(self, state: StepState, compute):
+        """``compute()``, reused while ``state.version`` is unchanged (version < 0: never
+        cached): SNES asks for the Jacobian at the state of the last residual."""
+        if state.version >= 0 and self._cache is not None and self._cache[0] == state.version:
+            return self._cache[1]
+        result = compute()
+        self._cache = (state.version, result)
+        return result
+
+    @property
+    def last_evaluation(self):
+        """What :meth:`cached` computed last (None before any)."""
+        return None if self._cache is None else self._cache[1]
 
     def previous_positions(self, state: StepState) -> np.ndarray:
         """Positions at u_n, computed once per step attempt ((t, Δt) fixed)."""
@@ -207,10 +185,10 @@ class EmbeddedElements:
         """b += Jᵀ r for the owned vertices; r is (elements, m, 3), or (elements, 3) when
         collapsed (r_a = s_a r)."""
         r = np.ascontiguousarray(r, dtype=np.float64).reshape(-1, 3)
-        V2P, P2N = self._vertex_to_point, self._point_to_node
+        V2P, P2N = self._vertex_to_point, self.emb.JT
         f = np.zeros((V2P.shape[0], 3))
-        _csr_gather(V2P.indptr, V2P.indices, V2P.data, r, f)
-        _csr_gather(P2N.indptr, P2N.indices, P2N.data, f, b_local.reshape(-1, 3))
+        csr_gather(V2P.indptr, V2P.indices, V2P.data, r, f)
+        csr_gather(P2N.indptr, P2N.indices, P2N.data, f, b_local.reshape(-1, 3))
 
     # ------------------------------------------------------------------ Jacobian
     def node_pairs(self) -> tuple[np.ndarray, np.ndarray]:
@@ -240,10 +218,9 @@ class EmbeddedElements:
         G = np.zeros((len(key), m_v))
         for a in range(m_v):
             np.add.at(G[:, a], inv[:, a, :].ravel(), shape[:, a, :].ravel())
-        if self.collapse_signs is not None:
-            G = G @ np.asarray(self.collapse_signs, dtype=np.float64)[:, None]  # (keys, 1)
-        n_w = G.shape[1]  # 1 (collapsed) or m
         folded = self.collapse_signs is None
+        if not folded:
+            G = G @ np.asarray(self.collapse_signs, dtype=np.float64)[:, None]  # (keys, 1)
         rows_l, cols_l, w_l, col_l = [], [], [], []
         for k in np.unique(counts):
             group = np.flatnonzero(counts == k)
@@ -252,29 +229,25 @@ class EmbeddedElements:
             if folded:
                 # block(i, j) = Σ_a G_ai H_aj with H_aj = Σ_b K_ab G_bj (stage 1, per element):
                 # columns index H, laid out as m·starts[e] + a·k + j
-                shape5 = (len(group), k, k, m_v)
-                rows_l.append(np.broadcast_to(nd[:, :, None, None], shape5).reshape(-1))
-                cols_l.append(np.broadcast_to(nd[:, None, :, None], shape5).reshape(-1))
-                w_l.append(np.broadcast_to(gw[:, :, None, :], shape5).reshape(-1))
+                shape4 = (len(group), k, k, m_v)
+                rows_l.append(np.broadcast_to(nd[:, :, None, None], shape4).reshape(-1))
+                cols_l.append(np.broadcast_to(nd[:, None, :, None], shape4).reshape(-1))
+                w_l.append(np.broadcast_to(gw[:, :, None, :], shape4).reshape(-1))
                 column = (m_v * starts[group])[:, None, None] + \
                     np.arange(m_v)[None, None, :] * k + np.arange(k)[None, :, None]  # (g, j, a)
-                col_l.append(np.broadcast_to(column[:, None, :, :], shape5).reshape(-1))
-                continue
-            rows_l.append(np.broadcast_to(nd[:, :, None, None, None],
-                                          (len(group), k, k, n_w, n_w)).reshape(-1))
-            cols_l.append(np.broadcast_to(nd[:, None, :, None, None],
-                                          (len(group), k, k, n_w, n_w)).reshape(-1))
-            w_l.append((gw[:, :, None, :, None] * gw[:, None, :, None, :]).reshape(-1))
-            column = mine[group][:, None, None] * n_w * n_w + \
-                np.arange(n_w * n_w).reshape(1, n_w, n_w)
-            col_l.append(np.broadcast_to(column[:, None, None, :, :],
-                                         (len(group), k, k, n_w, n_w)).reshape(-1))
+                col_l.append(np.broadcast_to(column[:, None, :, :], shape4).reshape(-1))
+            else:  # collapsed: block(i, j) = g_i g_j K, one column per element
+                shape3 = (len(group), k, k)
+                rows_l.append(np.broadcast_to(nd[:, :, None], shape3).reshape(-1))
+                cols_l.append(np.broadcast_to(nd[:, None, :], shape3).reshape(-1))
+                w_l.append((gw[:, :, None, 0] * gw[:, None, :, 0]).reshape(-1))
+                col_l.append(np.broadcast_to(mine[group][:, None, None], shape3).reshape(-1))
         rows, cols = np.concatenate(rows_l), np.concatenate(cols_l)
         w, col = np.concatenate(w_l), np.concatenate(col_l)
         keep = w != 0.0
         rows, cols, w, col = rows[keep], cols[keep], w[keep], col[keep]
         unique, inverse = np.unique(rows * n_nodes + cols, return_inverse=True)
-        n_cols = m_v * len(key) if folded else n_el * n_w * n_w
+        n_cols = m_v * len(key) if folded else n_el
         S = scipy.sparse.csr_matrix((w, (inverse.reshape(-1), col)), shape=(len(unique), n_cols))
         urows, ucols = unique // n_nodes, unique % n_nodes
         row_ids, ncol = np.unique(urows, return_counts=True)

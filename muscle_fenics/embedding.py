@@ -11,14 +11,34 @@ for J u and Jᵀ f.
 
 MPI: every point is owned by exactly one rank (the lowest rank that holds it in an owned cell);
 that rank evaluates the point and adds its Jᵀ f into its local (owned + ghost) part of the
-vector, which the assembler's reverse ghost scatter then sums. Points that lie in no cell are an
-error that says how many and where.
+vector, which the assembler's reverse ghost scatter then sums. J u and Jᵀ f are compiled CSR
+gathers (:func:`csr_gather`), shared with :mod:`muscle_fenics.embedded`. Points that lie in
+no cell are an error that says how many and where.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from dolfinx.mesh import CellType
+
+
+@numba.njit(cache=True)
+def csr_gather(indptr, indices, data, X, out):
+    """out[r] += Σ_j data[j] X[indices[j]] over CSR row r, X and out (·, 3): each row sums in
+    registers (a scatter into the few nodes of a coarse grid serialises on its stores: 4×
+    slower, measured)."""
+    for r in range(indptr.shape[0] - 1):
+        a0 = a1 = a2 = 0.0
+        for j in range(indptr[r], indptr[r + 1]):
+            w = data[j]
+            c = indices[j]
+            a0 += w * X[c, 0]
+            a1 += w * X[c, 1]
+            a2 += w * X[c, 2]
+        out[r, 0] += a0
+        out[r, 1] += a1
+        out[r, 2] += a2
 
 
 class EmbeddingError(ValueError):
@@ -186,8 +206,11 @@ class Embedding:
     def positions(self, u_local: np.ndarray) -> np.ndarray:
         """J u for the owned points: displacement of each point from the local dof array
         (blocked, owned + ghost) ``u_local``; shape (n_owned, 3)."""
-        return self.J @ u_local.reshape(-1, 3)
+        out = np.zeros((len(self.owned), 3))
+        csr_gather(self.J.indptr, self.J.indices, self.J.data, u_local.reshape(-1, 3), out)
+        return out
 
     def add_forces(self, b_local: np.ndarray, forces: np.ndarray) -> None:
         """b += Jᵀ f for the owned points' forces (n_owned, 3), into the local array."""
-        b_local.reshape(-1, 3)[:] += self.JT @ forces
+        csr_gather(self.JT.indptr, self.JT.indices, self.JT.data,
+                   np.ascontiguousarray(forces, dtype=np.float64), b_local.reshape(-1, 3))

@@ -5,8 +5,7 @@ segments joining them). Per residual evaluation every rank forms all point posit
 x = X + J u (x_n from u_n), evaluates all segments (:func:`muscle_fenics.segments.line_forces`:
 tension T, direction ê, tangent K) and adds Jᵀ of the owned ends' forces r_q = T ê, r_p = −T ê.
 The segment tangents go up collapsed (K_pp = K_qq = K, K_pq = K_qp = −K: signs s = (−1, +1)).
-Evaluations are cached by ``state.version``: SNES asks for the Jacobian at the state of the
-last residual.
+Evaluations are cached by ``state.version`` (:meth:`EmbeddedElements.cached`).
 """
 
 from __future__ import annotations
@@ -31,18 +30,15 @@ class EmbeddedLines(EmbeddedElements):
         if np.any(L0 <= 0):
             raise ValueError(f"{what}: {int(np.sum(L0 <= 0))} segments have zero length")
         self.rest_length = L0
-        self._cache = None
 
     def evaluate(self, state: StepState, tension):
-        """(T, ê, K) of every segment at ``state``, reused while ``state.version`` is
-        unchanged (version < 0: never cached)."""
-        if state.version >= 0 and self._cache is not None and self._cache[0] == state.version:
-            return self._cache[1]
-        x = self.positions(state.u)
-        xn = x if state.dt is None else self.previous_positions(state)
-        result = line_forces(x, xn, self.segments, self.rest_length, state.dt, tension)
-        self._cache = (state.version, result)
-        return result
+        """(T, ê, K) of every segment at ``state`` (cached by ``state.version``)."""
+        def compute():
+            x = self.positions(state.u)
+            xn = x if state.dt is None else self.previous_positions(state)
+            return line_forces(x, xn, self.segments, self.rest_length, state.dt, tension)
+
+        return self.cached(state, compute)
 
     def add_residual(self, b_local: np.ndarray, state: StepState, tension) -> np.ndarray:
         """b += Jᵀ r for the owned points; returns the segment tensions."""

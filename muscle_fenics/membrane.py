@@ -154,12 +154,6 @@ class TriangleMesh:
     points: np.ndarray
     triangles: np.ndarray
 
-    @property
-    def area(self) -> float:
-        X = self.points[self.triangles]
-        return float(0.5 * np.linalg.norm(np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]),
-                                          axis=1).sum())
-
 
 def merge(sheets: list[TriangleMesh]) -> TriangleMesh:
     """One mesh of several sheets (no shared vertices)."""
@@ -179,25 +173,16 @@ class Membrane:
         self.G, self.A0 = reference_geometry(sheet.points, sheet.triangles)
         self.elements = EmbeddedElements(V, sheet.points, sheet.triangles,
                                          what="membrane points", tolerance=tolerance)
-        self._cache = None
 
     def evaluate(self, state: StepState):
-        """(W, r, K) at ``state``, reused while ``state.version`` is unchanged."""
-        if state.version >= 0 and self._cache is not None and self._cache[0] == state.version:
-            return self._cache[1]
-        x = self.elements.positions(state.u)
-        result = membrane_forces(x, self.sheet.triangles, self.G, self.A0, self.law)
-        self._cache = (state.version, result)
-        return result
-
-    def energy(self, state: StepState) -> float:
-        return float(self.evaluate(state)[0].sum())
+        """(W, r, K) at ``state`` (cached by ``state.version``)."""
+        return self.elements.cached(state, lambda: membrane_forces(
+            self.elements.positions(state.u), self.sheet.triangles, self.G, self.A0, self.law))
 
     def last_energy(self) -> np.ndarray:
         """Strain energy per triangle (J) of the last evaluation (zeros before any)."""
-        if self._cache is None:
-            return np.zeros(len(self.sheet.triangles))
-        return self._cache[1][0]
+        last = self.elements.last_evaluation
+        return np.zeros(len(self.sheet.triangles)) if last is None else last[0]
 
     def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
         self.elements.add_vertex_forces(b_local, self.evaluate(state)[1])

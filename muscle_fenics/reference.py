@@ -76,7 +76,7 @@ class TetGrid:
         self.points = quadrature_points(mesh)  # (local cells, q, 3)
         n_q = self.points.shape[1]
         tendon = is_tendon(self.points.reshape(-1, 3)).reshape(-1, n_q).astype(np.float64)
-        tendon_c = is_tendon(centroids(mesh)).astype(np.float64)
+        tendon_c = is_tendon(physical_points(mesh, CENTROID)[:, 0]).astype(np.float64)
         self.phi, self.phi_cell = {}, {}
         for t, q_val, c_val in (("tendon", tendon, tendon_c), ("muscle", 1 - tendon,
                                                                1 - tendon_c)):
@@ -106,14 +106,20 @@ class TetGrid:
         return f
 
 
-def quadrature_points(mesh) -> np.ndarray:
-    """Physical quadrature points of the degree-2 rule, (local cells incl. ghosts, q, 3), in
-    basix's order (that of the Quadrature element's dofs)."""
-    pts, _ = basix.make_quadrature(basix.CellType.tetrahedron, QUADRATURE_DEGREE)
+def physical_points(mesh, reference_points: np.ndarray) -> np.ndarray:
+    """The reference points (q, 3) mapped into every local cell (owned and ghost):
+    (cells, q, 3)."""
     imap = mesh.topology.index_map(3)
     cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
-    x = dolfinx.fem.Expression(ufl.SpatialCoordinate(mesh), pts).eval(cells)
-    return x.reshape(len(cells), len(pts), 3)
+    x = dolfinx.fem.Expression(ufl.SpatialCoordinate(mesh), reference_points).eval(cells)
+    return x.reshape(len(cells), len(reference_points), 3)
+
+
+def quadrature_points(mesh) -> np.ndarray:
+    """Physical points of the degree-2 rule in basix's order (that of the Quadrature
+    element's dofs), (cells, q, 3)."""
+    pts, _ = basix.make_quadrature(basix.CellType.tetrahedron, QUADRATURE_DEGREE)
+    return physical_points(mesh, pts)
 
 
 SUBSAMPLING_DEGREE = 10
@@ -130,14 +136,13 @@ def averaged_fiber_field(arch_, morph, n_fibers, mesh, points):
     qp, qw = basix.make_quadrature(basix.CellType.tetrahedron, QUADRATURE_DEGREE)
     fp, fw = basix.make_quadrature(basix.CellType.tetrahedron, SUBSAMPLING_DEGREE)
     nearest = np.argmin(np.linalg.norm(fp[:, None, :] - qp[None, :, :], axis=2), axis=1)
-    imap = mesh.topology.index_map(3)
-    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
-    xf = dolfinx.fem.Expression(ufl.SpatialCoordinate(mesh), fp).eval(cells).reshape(-1, 3)
-    a0_f, n_f = arch.fiber_field(arch_, morph, n_fibers, xf)
-    a0_f, n_f = a0_f.reshape(len(cells), len(fp), 3), n_f.reshape(len(cells), len(fp))
+    xf = physical_points(mesh, fp)
+    n_cells = len(xf)
+    a0_f, n_f = arch.fiber_field(arch_, morph, n_fibers, xf.reshape(-1, 3))
+    a0_f, n_f = a0_f.reshape(n_cells, len(fp), 3), n_f.reshape(n_cells, len(fp))
     a0_q, _ = arch.fiber_field(arch_, morph, n_fibers, points.reshape(-1, 3))
-    a0 = a0_q.reshape(len(cells), len(qp), 3)
-    density = np.zeros((len(cells), len(qp)))
+    a0 = a0_q.reshape(n_cells, len(qp), 3)
+    density = np.zeros((n_cells, len(qp)))
     for q in range(len(qp)):
         sel = nearest == q
         wn = fw[sel] * n_f[:, sel]  # (cells, f)
@@ -149,34 +154,25 @@ def averaged_fiber_field(arch_, morph, n_fibers, mesh, points):
     return a0, density
 
 
-def centroids(mesh) -> np.ndarray:
-    imap = mesh.topology.index_map(3)
-    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
-    return dolfinx.fem.Expression(ufl.SpatialCoordinate(mesh), CENTROID).eval(cells)
-
-
 def build_reference(scene, comm=None):
     """The reference Simulation of ``scene`` (see the module docstring)."""
     from mpi4py import MPI
 
     from muscle_fenics.activation import make_activation
     from muscle_fenics.boundary import Boundary
-    from muscle_fenics.fibers import TendonSprings
-    from muscle_fenics.materials import MatrixLaw
     from muscle_fenics.matrix import Matrix, measures
-    from muscle_fenics.membrane import Membrane, MembraneLaw
-    from muscle_fenics.scene import SceneError
+    from muscle_fenics.scene import GeometryKind, SceneError, Scheme
     from muscle_fenics.simulation import (
+        embedded_supports,
         finish_simulation,
         hill_law,
-        make_membrane_sheet,
         make_morph,
         make_surface,
-        make_tendon_springs,
+        matrix_laws,
         plan_fibers,
         tissue_classifier,
     )
-    from muscle_fenics.stepper import Physics
+    from muscle_fenics.stepper import MassLumping, Physics
 
     comm = comm or MPI.COMM_WORLD
     t0 = time.perf_counter()
@@ -185,9 +181,7 @@ def build_reference(scene, comm=None):
     mesh = grid.mesh
     V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", scene.reference.degree))
     u = dolfinx.fem.Function(V, name="displacement")
-    laws: dict[str, MatrixLaw] = {"muscle": scene.materials.muscle.law(),
-                                  "tendon": scene.materials.tendon.law()}
-    matrix = Matrix(grid, laws, scene.grid.volumetric)
+    matrix = Matrix(grid, matrix_laws(scene), scene.grid.volumetric)
     boundary = Boundary(scene, V, u)
     if boundary.has_point_loads:
         raise SceneError("boundary.loads", "point", "point loads are not supported by the "
@@ -196,9 +190,8 @@ def build_reference(scene, comm=None):
     models = ["matrix"]
     dx2, _ = measures(mesh)
     F = ufl.Identity(3) + ufl.grad(u)
-    plan, morph = None, None
-    extra = []  # (u_n, dt, v) -> residual density terms
-    if scene.geometry.kind.value != "box":
+    plan, morph, fiber_term = None, None, None
+    if scene.geometry.kind != GeometryKind.BOX:
         morph = make_morph(scene, surface)
     if scene.fibers.architecture is not None:
         plan = plan_fibers(scene, morph)
@@ -210,50 +203,34 @@ def build_reference(scene, comm=None):
         a_t = dolfinx.fem.Constant(mesh, 0.0)
         fmax = plan.F0 / plan.n_fibers
 
-        def fibers(u_n, dt, v, a0_f=a0_f, n_f=n_f, law=law, a_t=a_t, fmax=fmax):
+        def fiber_term(u_n, dt, v):
             F_n = ufl.Identity(3) + ufl.grad(u_n)
             return active_virtual_work(F, F_n, a0_f, n_f, law, a_t, fmax, dt, v,
                                        scene.fibers.rest_stretch) * dx2
 
-        extra.append(fibers)
         models.append("fibers")
     else:
         a_t = None
-    vector_terms = []
-    tolerance = 0.5 * scene.reference.cell_size  # the mesh's chords cut inside the surface
-    if scene.tendon_springs.enabled:
-        springs, area = make_tendon_springs(scene, surface, morph)
-        vector_terms.append(TendonSprings(V, springs, scene.tendon_springs.youngs_modulus,
-                                          area, tolerance=tolerance))
-        models.append("tendon_springs")
-    membrane = None
-    if scene.membrane.enabled:
-        m = scene.membrane
-        membrane = Membrane(V, make_membrane_sheet(scene, morph),
-                            MembraneLaw(m.youngs_modulus, m.poisson_ratio, m.thickness),
-                            tolerance=tolerance)
-        vector_terms.append(membrane)
-        models.append("membrane")
+    # the mesh's chords cut inside the surface: points up to half a cell outside are embedded
+    vector_terms, membrane = embedded_supports(scene, V, surface, morph, models,
+                                               0.5 * scene.reference.cell_size)
     v = ufl.TestFunction(V)
 
     def internal_force(u_n, dt):
         form = matrix.internal_force(u, v)
-        for term in extra:
-            form = form + term(u_n, dt, v)
-        return form
+        return form if fiber_term is None else form + fiber_term(u_n, dt, v)
 
     def update(t, a_t=a_t):
         boundary.update(t)
         if a_t is not None:
             a_t.value = float(activation(t))
 
-    solver = scene.solver
-    dynamic = solver.scheme.value != "quasistatic"
+    dynamic = scene.solver.scheme != Scheme.QUASISTATIC
     physics = Physics(
         u=u, energy=matrix.energy(u), internal_force=internal_force, bcs=boundary.bcs,
         update=update, mass_density=matrix.mass_density(scene.materials.density)
         if dynamic else None, external_energy=boundary.external_energy(),
-        mass_lumping="diagonal", loads=[], vector_terms=vector_terms,
+        mass_lumping=MassLumping.DIAGONAL, loads=[], vector_terms=vector_terms,
     )
     return finish_simulation(scene, surface, grid, u, boundary, physics, models, t0,
                              activation, None, plan, membrane)

@@ -340,11 +340,7 @@ def build(scene: Scene, comm=None) -> Simulation:
     grid = Grid(comm, make_raster(scene, surface))
     V = dolfinx.fem.VectorFunctionSpace(grid.mesh, ("Lagrange", 1))
     u = dolfinx.fem.Function(V, name="displacement")
-    laws: dict[str, MatrixLaw] = {
-        "muscle": scene.materials.muscle.law(),
-        "tendon": scene.materials.tendon.law(),
-    }
-    matrix = Matrix(grid, laws, scene.grid.volumetric)
+    matrix = Matrix(grid, matrix_laws(scene), scene.grid.volumetric)
     boundary = Boundary(scene, V, u)
     energy = matrix.energy(u)
     models = ["matrix"]
@@ -368,25 +364,8 @@ def build(scene: Scene, comm=None) -> Simulation:
                         scene.fibers.rest_stretch)
         vector_terms.append(fibers)
         models.append("fibers")
-    if scene.tendon_springs.enabled:
-        springs, area = make_tendon_springs(scene, surface, morph)
-        vector_terms.append(TendonSprings(V, springs, scene.tendon_springs.youngs_modulus,
-                                          area))
-        models.append("tendon_springs")
-    membrane = None
-    if scene.membrane.enabled:
-        m = scene.membrane
-        law = MembraneLaw(m.youngs_modulus, m.poisson_ratio, m.thickness)
-        try:
-            membrane = Membrane(V, make_membrane_sheet(scene, morph), law)
-        except EmbeddingError as exc:
-            raise SceneError("membrane.file" if m.file else "membrane.enabled",
-                             m.file or True, str(exc)) from None
-        except ValueError as exc:  # degenerate triangles
-            raise SceneError("membrane.file" if m.file else "membrane.resolution",
-                             m.file or list(m.resolution), str(exc)) from None
-        vector_terms.append(membrane)
-        models.append("membrane")
+    supports, membrane = embedded_supports(scene, V, surface, morph, models)
+    vector_terms += supports
     loads = []
     if boundary.has_point_loads:
         loads.append(_PointLoads(boundary))
@@ -401,6 +380,37 @@ def build(scene: Scene, comm=None) -> Simulation:
     )
     return finish_simulation(scene, surface, grid, u, boundary, physics, models, t0,
                              activation, fibers, plan, membrane)
+
+
+def matrix_laws(scene: Scene) -> dict[str, MatrixLaw]:
+    return {"muscle": scene.materials.muscle.law(), "tendon": scene.materials.tendon.law()}
+
+
+def embedded_supports(scene: Scene, V, surface: Surface, morph, models: list[str],
+                      tolerance: float = 0.0) -> tuple[list, Membrane | None]:
+    """The tendon springs and the aponeurosis the scene names, embedded in V (the coarse
+    grid or the reference's tetrahedra; ``tolerance``: see :class:`Embedding`); appends their
+    names to ``models``."""
+    terms, membrane = [], None
+    if scene.tendon_springs.enabled:
+        springs, area = make_tendon_springs(scene, surface, morph)
+        terms.append(TendonSprings(V, springs, scene.tendon_springs.youngs_modulus, area,
+                                   tolerance))
+        models.append("tendon_springs")
+    if scene.membrane.enabled:
+        m = scene.membrane
+        law = MembraneLaw(m.youngs_modulus, m.poisson_ratio, m.thickness)
+        try:
+            membrane = Membrane(V, make_membrane_sheet(scene, morph), law, tolerance)
+        except EmbeddingError as exc:
+            raise SceneError("membrane.file" if m.file else "membrane.enabled",
+                             m.file or True, str(exc)) from None
+        except ValueError as exc:  # degenerate triangles
+            raise SceneError("membrane.file" if m.file else "membrane.resolution",
+                             m.file or list(m.resolution), str(exc)) from None
+        terms.append(membrane)
+        models.append("membrane")
+    return terms, membrane
 
 
 def finish_simulation(scene, surface, grid, u, boundary, physics, models, t0, activation,

@@ -36,11 +36,13 @@ last accepted step.
 
 from __future__ import annotations
 
+import enum
 import typing
 from dataclasses import dataclass, field
 
 import dolfinx
 import dolfinx.fem.petsc
+import dolfinx.la
 import numpy as np
 import ufl
 import ufl.algorithms
@@ -65,6 +67,14 @@ class VectorTerm(typing.Protocol):
     def add_residual(self, b_local: np.ndarray, state: StepState) -> None: ...
 
 
+class MassLumping(str, enum.Enum):
+    """``row_sum``: m_i = ∫ ρ N_i (positive for Q1); ``diagonal`` (HRZ): the consistent mass
+    diagonal scaled to the total mass (positive for P2, whose row sums are not)."""
+
+    ROW_SUM = "row_sum"
+    DIAGONAL = "diagonal"
+
+
 @dataclass
 class Physics:
     u: dolfinx.fem.Function
@@ -79,9 +89,7 @@ class Physics:
     """The internal-force residual as a UFL form in the test function of u's space, or a
     callable (u_n, Δt) -> form for rate-dependent UFL terms (Δt is None when quasi-static);
     None: ``ufl.derivative`` of ``energy``."""
-    mass_lumping: str = "row_sum"
-    """``row_sum`` (m_i = ∫ ρ N_i; positive for Q1) or ``diagonal`` (HRZ: the consistent
-    mass diagonal scaled to the total mass; positive for P2, whose row sums are not)."""
+    mass_lumping: MassLumping = MassLumping.ROW_SUM
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,30 +199,25 @@ class Stepper:
     def _lumped_mass(self, physics, V, v):
         """The lumped mass vector (owned + ghosts current), see ``Physics.mass_lumping``."""
         mesh = V.mesh
-        if physics.mass_lumping == "row_sum":
+        if physics.mass_lumping == MassLumping.ROW_SUM:
             dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 2})
             form = mp.SplitForm(physics.mass_density * ufl.dot(ufl.as_vector((1, 1, 1)), v) * dx)
             mass = form.create_vector()
             form.assemble_vector(mass)
             mass.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
-        elif physics.mass_lumping == "diagonal":
+        else:
             # the degree-2 rule of the density's Quadrature coefficients: every P2 shape
             # function is nonzero at its points, so the diagonal is positive
             dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 2})
             M = dolfinx.fem.petsc.assemble_matrix(dolfinx.fem.form(
                 physics.mass_density * ufl.inner(ufl.TrialFunction(V), v) * dx))
             M.assemble()
-            mass = M.getDiagonal()
+            mass = dolfinx.la.create_petsc_vector(V.dofmap.index_map, V.dofmap.index_map_bs)
+            M.getDiagonal(mass)
+            M.destroy()
             total = self.comm.allreduce(dolfinx.fem.assemble_scalar(
                 dolfinx.fem.form(physics.mass_density * dx)))
             mass.scale(3.0 * total / mass.sum())
-            M.destroy()
-            result = dolfinx.fem.petsc.create_vector(dolfinx.fem.form(ufl.inner(
-                ufl.as_vector((1, 1, 1)), v) * ufl.dx))
-            mass.copy(result)
-            mass = result
-        else:
-            raise ValueError(f"mass_lumping = {physics.mass_lumping!r}: row_sum or diagonal")
         mass.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
         return mass
 

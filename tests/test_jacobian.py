@@ -25,8 +25,11 @@ FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
                  *FIBERS]),
     ("bipennate", ["solver.scheme=newton", "membrane.enabled=true",
                    "membrane.youngs_modulus=2e8", *FIBERS]),
+    ("bipennate", ["model.kind=reference", "reference.cell_size=0.014", "solver.scheme=newton",
+                   "membrane.youngs_modulus=2e8", "tendon_springs.youngs_modulus=2e8",
+                   *FIBERS]),
 ], ids=["quasistatic", "newton-rayleigh", "linearized-full", "parallel-quasistatic",
-        "bipennate-newton", "pennate-paper-fv", "bipennate-membrane"])
+        "bipennate-newton", "pennate-paper-fv", "bipennate-membrane", "reference-p2"])
 def test_jacobian_matches_central_differences(scene, overrides):
     sim = build(load_scene(SCENES / f"{scene}.toml", overrides))
     st = sim.stepper
