@@ -66,3 +66,16 @@ def forces_serial_and_on_two_ranks(args: list[str], tmp_path: Path):
     p = np.loadtxt(tmp_path / "p" / "forces.csv", delimiter=",", skiprows=1)
     assert s.shape == p.shape
     return s, p, json.loads((tmp_path / "p" / "summary.json").read_text())
+
+
+def run_rejected(scene_name: str, override: str, tmp_path: Path, capsys) -> str:
+    """Run a shipped scene with one bad ``--set``: the CLI must exit with status 2 and no
+    traceback; returns its stderr."""
+    from muscle_fenics.cli import main
+
+    status = main(["run", str(SCENES / f"{scene_name}.toml"), "--out", str(tmp_path),
+                   "--quiet", "--set", override])
+    assert status == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err

@@ -6,7 +6,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import SCENES, forces_serial_and_on_two_ranks
+from conftest import SCENES, forces_serial_and_on_two_ranks, run_rejected
 
 from muscle_fenics.architecture import (
     Architecture,
@@ -16,7 +16,6 @@ from muscle_fenics.architecture import (
     square_to_disk,
     sunflower,
 )
-from muscle_fenics.cli import main
 from muscle_fenics.scene import SceneError, load_scene, scene_from_dict
 from muscle_fenics.simulation import build, make_morph, make_surface, plan_fibers
 
@@ -99,11 +98,7 @@ def test_parallel_fibers_and_the_wire(tendon_scale, lo, hi):
     ("fibers.margin=1.5", "fibers.margin = 1.5"),
 ])
 def test_bad_fiber_inputs(tmp_path, capsys, override, key):
-    status = main(["run", str(SCENES / "parallel.toml"), "--out", str(tmp_path), "--quiet",
-                   "--set", override])
-    assert status == 2
-    err = capsys.readouterr().err
-    assert key in err and "Traceback" not in err
+    assert key in run_rejected("parallel", override, tmp_path, capsys)
 
 
 def test_fibers_outside_the_surface_are_an_error():

@@ -240,15 +240,9 @@ def test_aponeurosis_sheets_hold_the_fiber_ends():
     ("membrane.file='nowhere.stl'", "membrane.file = 'nowhere.stl'"),
 ])
 def test_bad_membrane_inputs(tmp_path, capsys, override, key):
-    from conftest import SCENES
+    from conftest import run_rejected
 
-    from muscle_fenics.cli import main
-
-    status = main(["run", str(SCENES / "pennate.toml"), "--out", str(tmp_path), "--quiet",
-                   "--set", override])
-    assert status == 2
-    err = capsys.readouterr().err
-    assert key in err and "Traceback" not in err
+    assert key in run_rejected("pennate", override, tmp_path, capsys)
 
 
 def test_membrane_needs_an_aponeurosis_or_a_file():
