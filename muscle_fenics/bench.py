@@ -8,7 +8,9 @@ reference once; each case runs in its own process (so that its peak memory is it
 repeated, and reports
 
 - ``steps_per_s``: the median over the repeats of steps / stepping wall time (set-up and form
-  compilation excluded), one core;
+  compilation excluded), one core (cases slower than 200 ms per step run once);
+- ``cost_ms_per_step``: what each assembled model costs per step, from the stepper's clocks
+  (:attr:`muscle_fenics.stepper.Stepper.cost`; ``solver``: SNES and the linear solves);
 - ``peak_rss_mb``: the process's peak resident memory;
 - ``force_error``: |F(t_end) − F_ref(t_end)| / F_ref(t_end), the reference at
   ``reference.cell_size`` (4 mm; 8 mm with ``--quick``);
@@ -89,7 +91,8 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
             "ms_per_step": 1e3 * wall / n, "steps_per_s": n / wall, "times": times,
             "forces": forces, "peak_N": float(np.max(np.abs(forces), initial=0.0)),
             "probes": u.tolist(),
-            "newton": sim.stepper.total_newton, "F0_N": sim.plan.F0 if sim.plan else 0.0}
+            "newton": sim.stepper.total_newton, "F0_N": sim.plan.F0 if sim.plan else 0.0,
+            "models": sim.models, "cost_ms_per_step": sim.stepper.cost_per_step(len(times))}
 
 
 def compare(row: dict, ref: dict) -> dict:
@@ -121,6 +124,9 @@ def sweep(quick: bool) -> list[tuple[str, list[str]]]:
     cases = [(f"{c} cells, {s}", [f"grid.cells={c}", f"solver.scheme={s}"])
              for c in grids for s in ("linearized", "newton")]
     if not quick:
+        cases += [("18 cells, linearized, no fv", ["grid.cells=18", "solver.scheme=linearized",
+                                                   "fibers.force_velocity=none"])]
+    if not quick:
         cases += [("18 cells, linearized, dt 2 ms", ["grid.cells=18", "solver.scheme=linearized",
                                                     "solver.dt=0.002"]),
                   ("18 cells, linearized, 10 segments", ["grid.cells=18",
@@ -143,7 +149,10 @@ def run_bench(out: Path, arch: str, quick: bool, repeats: int | None = None,
              "scheme": "newton", "dt": 0.005, "status": "ok", **_summary(ref),
              "force_error": 0.0, "displacement_error": 0.0}]
     for label, overrides in sweep(quick):
-        runs = [_case_in_subprocess(arch, [*overrides, *end]) for _ in range(repeats)]
+        runs = [_case_in_subprocess(arch, [*overrides, *end])]
+        # a fine grid's step takes seconds: its rate is not noise-bound, one run is enough
+        if runs[0]["ms_per_step"] < 200.0:
+            runs += [_case_in_subprocess(arch, [*overrides, *end]) for _ in range(repeats - 1)]
         r = runs[0]
         r["steps_per_s"] = float(np.median([x["steps_per_s"] for x in runs]))
         r["ms_per_step"] = 1e3 / r["steps_per_s"]
@@ -166,7 +175,7 @@ def run_bench(out: Path, arch: str, quick: bool, repeats: int | None = None,
 
 def _summary(r: dict) -> dict:
     return {k: r[k] for k in ("n_cells", "n_dofs", "steps_per_s", "ms_per_step",
-                              "peak_rss_mb", "peak_N")}
+                              "peak_rss_mb", "peak_N", "models", "cost_ms_per_step")}
 
 
 def _markdown(rows: list[dict], path: Path) -> None:
@@ -178,6 +187,15 @@ def _markdown(rows: list[dict], path: Path) -> None:
         lines.append(f"| {r['case']} | {r['n_cells']} | {r['n_dofs']} | {r['scheme']} | "
                      f"{r['dt']:g} | {r['steps_per_s']:.1f} | {r['ms_per_step']:.1f} | "
                      f"{r['peak_rss_mb']:.0f} | {errors} |")
+    models = sorted({m for r in rows for m in r["cost_ms_per_step"]},
+                    key=lambda m: -max(r["cost_ms_per_step"].get(m, 0.0) for r in rows))
+    lines += ["", "What each model costs per step (ms, from the stepper's clocks; `solver`: "
+              "SNES and the linear solves; — : not assembled):", "",
+              "| case | " + " | ".join(models) + " |", "|---|" + "---|" * len(models)]
+    for r in rows:
+        c = r["cost_ms_per_step"]
+        lines.append(f"| {r['case']} | " + " | ".join(
+            f"{c[m]:.2f}" if m in c else "—" for m in models) + " |")
     path.write_text("\n".join(lines) + "\n")
 
 

@@ -46,6 +46,8 @@ class _LineModel:
 class Fibers(_LineModel):
     """The fiber model: a :class:`FiberSet` embedded in V with a Hill law."""
 
+    name = "fibers"
+
     def __init__(self, V, fibers: FiberSet, law: HillLaw, max_isometric_force: float,
                  activation: typing.Callable[[float], float], rest_stretch: float = 1.0):
         if max_isometric_force <= 0:
@@ -75,6 +77,8 @@ class Fibers(_LineModel):
 
 class TendonSprings(_LineModel):
     """Linear springs T = E A (λ − 1) embedded along the fiber paths inside the tendons."""
+
+    name = "tendon_springs"
 
     def __init__(self, V, springs: FiberSet, youngs_modulus: float, cross_section: float,
                  tolerance: float = 0.0):

@@ -167,6 +167,8 @@ class Membrane:
     """The membrane model: a :class:`TriangleMesh` embedded in V with a :class:`MembraneLaw`
     (a vector term of the stepper with an exact tangent)."""
 
+    name = "membrane"
+
     def __init__(self, V, sheet: TriangleMesh, law: MembraneLaw, tolerance: float = 0.0):
         self.sheet = sheet
         self.law = law

@@ -112,6 +112,7 @@ def ksp_failed_hard(reason: int) -> bool:
 
 NORM_INFINITY = PETSc.NormType.NORM_INFINITY
 LOR = MPI.LOR
+MAX = MPI.MAX
 ADD = PETSc.InsertMode.ADD
 INSERT = PETSc.InsertMode.INSERT
 REVERSE = PETSc.ScatterMode.REVERSE

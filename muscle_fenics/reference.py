@@ -231,6 +231,7 @@ def build_reference(scene, comm=None):
         update=update, mass_density=matrix.mass_density(scene.materials.density)
         if dynamic else None, external_energy=boundary.external_energy(),
         mass_lumping=MassLumping.DIAGONAL, loads=[], vector_terms=vector_terms,
+        forms_name="matrix" if fiber_term is None else "matrix+fibers",
     )
     return finish_simulation(scene, surface, grid, u, boundary, physics, models, t0,
                              activation, None, plan, membrane)

@@ -267,6 +267,7 @@ class Simulation:
                 newton_iterations=self.stepper.total_newton,
                 ksp_iterations=self.stepper.total_ksp,
                 final_tendon_force_N=final, peak_tendon_force_N=peak,
+                cost_ms_per_step=self.stepper.cost_per_step(n_steps),
                 status=status, message=message or "completed",
             )
             write_summary(out / "summary.json", summary, comm)
@@ -428,6 +429,8 @@ def finish_simulation(scene, surface, grid, u, boundary, physics, models, t0, ac
 
 class _PointLoads:
     """Point loads as a residual vector term (−s(t) Jᵀ f; no stiffness)."""
+
+    name = "point_loads"
 
     def __init__(self, boundary: Boundary):
         self.boundary = boundary

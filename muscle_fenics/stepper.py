@@ -37,6 +37,7 @@ last accepted step.
 from __future__ import annotations
 
 import enum
+import time
 import typing
 from dataclasses import dataclass, field
 
@@ -62,7 +63,10 @@ class VectorTerm(typing.Protocol):
     ``add_residual`` adds into the local (owned + ghost) residual array. Terms with a tangent
     also provide ``node_pairs()`` (global node pairs their Jacobian blocks touch, to extend the
     sparsity pattern once), ``set_dirichlet_mask(fn)`` and ``add_jacobian(A, state)``.
+    ``name`` is the model it belongs to (the key of :attr:`Stepper.cost`).
     """
+
+    name: str
 
     def add_residual(self, b_local: np.ndarray, state: StepState) -> None: ...
 
@@ -90,6 +94,8 @@ class Physics:
     callable (u_n, Δt) -> form for rate-dependent UFL terms (Δt is None when quasi-static);
     None: ``ufl.derivative`` of ``energy``."""
     mass_lumping: MassLumping = MassLumping.ROW_SUM
+    forms_name: str = "matrix"
+    """What the UFL forms model, for the per-model cost (the reference: matrix + fibers)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,6 +201,17 @@ class Stepper:
         self.total_ksp = 0
         self._residual_norms: list[float] = []
         self._diagonal_vec = None
+        self._forms = physics.forms_name
+        self.cost: dict[str, float] = {}
+        """Wall time (s) spent per model since construction: ``matrix`` (the UFL forms:
+        matrix energy, loads, damping, BC lifting), each vector term by its ``name``,
+        ``inertia`` (the lumped mass terms) and ``solver`` (SNES and the linear solves)."""
+
+    def _clock(self, name: str, t0: float) -> float:
+        """Charge the time since ``t0`` to ``name``; returns now."""
+        now = time.perf_counter()
+        self.cost[name] = self.cost.get(name, 0.0) + now - t0
+        return now
 
     def _lumped_mass(self, physics, V, v):
         """The lumped mass vector (owned + ghosts current), see ``Physics.mass_lumping``."""
@@ -261,6 +278,14 @@ class Stepper:
         return StepState(self.physics.u.x.array, self.u_n.x.array,
                          float(self.dt.value) if dynamic else None, self.t_new, self._version)
 
+    def cost_per_step(self, n_steps: int) -> dict[str, float]:
+        """:attr:`cost` in ms per step over ``n_steps`` (set-up excluded), the slowest rank's,
+        largest first (collective)."""
+        n = max(n_steps, 1)
+        keys = sorted(set().union(*self.comm.allgather(set(self.cost))))
+        worst = {k: self.comm.allreduce(self.cost.get(k, 0.0), op=mp.MAX) for k in keys}
+        return {k: 1e3 * v / n for k, v in sorted(worst.items(), key=lambda kv: -kv[1])}
+
     # -------------------------------------------------------------- PETSc callbacks
     def _set_state(self, x) -> None:
         u = self.physics.u
@@ -273,23 +298,29 @@ class Stepper:
         self._version += 1
 
     def _F(self, snes, x, b) -> None:
+        t = time.perf_counter()
         self._set_state(x)
         with b.localForm() as bl:
             bl.set(0.0)
         self.R.assemble_vector(b)
+        t = self._clock(self._forms, t)
         terms = self.physics.vector_terms + self.physics.loads
         if terms:
             state = self._step_state()
             with b.localForm() as bl:
                 for term in terms:
                     term.add_residual(bl.array, state)
+                    t = self._clock(term.name, t)
         if self._bcs_violated(x):
             self.Jf.apply_lifting(b, self.physics.bcs, x, -1.0)
         b.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
+        t = self._clock(self._forms, t)
         if self.mass is not None:
             self._add_lumped_inertia(b)
+            t = self._clock("inertia", t)
         dolfinx.fem.petsc.set_bc(b, self.physics.bcs, x, -1.0)
         self._residual_norms.append(b.norm())
+        self._clock(self._forms, t)
 
     def _bcs_violated(self, x) -> bool:
         """Whether x differs from the prescribed values on some Dirichlet dof (only then does
@@ -329,31 +360,38 @@ class Stepper:
         return mask
 
     def _J(self, snes, x, A, P) -> None:
+        t = time.perf_counter()
         self._set_state(x)
         A.zeroEntries()
         self.Jf.assemble_matrix(A, self.physics.bcs)
+        t = self._clock(self._forms, t)
         if self.jacobian_terms:
             state = self._step_state()
             for term in self.jacobian_terms:
                 term.add_jacobian(A, state)
+                t = self._clock(term.name, t)
         A.assemble()
         A.setDiagonal(self._diagonal(), addv=mp.ADD)
         A.assemble()
+        self._clock("inertia" if self.mass is not None else self._forms, t)
 
     # -------------------------------------------------------------- stepping
     def internal_force(self) -> np.ndarray:
         """f_int(u) = ∂Π_int/∂u + internal vector terms at the current state (no loads, no
         inertia, no BCs), as the local array (owned + ghosts, ghosts current). After each
         accepted step it is kept as ``accepted_internal_force`` (rates of that step)."""
+        t = time.perf_counter()
         f = self.f_int
         with f.localForm() as fl:
             fl.set(0.0)
         self.f_int_form.assemble_vector(f)
+        t = self._clock(self._forms, t)
         if self.physics.vector_terms:
             state = self._step_state()
             with f.localForm() as fl:
                 for term in self.physics.vector_terms:
                     term.add_residual(fl.array, state)
+                    t = self._clock(term.name, t)
         f.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
         f.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
         with f.localForm() as fl:
@@ -369,7 +407,12 @@ class Stepper:
         self.u_n.vector.copy(self.x)
         if self.options.scheme != Scheme.LINEARIZED:
             self.x.axpy(h, self.v_n.vector)
+        charged = sum(self.cost.values())
+        t_solve = time.perf_counter()
         self.snes.solve(None, self.x)
+        inside = sum(self.cost.values()) - charged  # the callbacks' share
+        self.cost["solver"] = (self.cost.get("solver", 0.0) + time.perf_counter() - t_solve
+                               - inside)
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
         ksp = self.snes.getKSP()

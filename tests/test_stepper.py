@@ -21,6 +21,8 @@ from muscle_fenics.stepper import Physics, SolverOptions, Stepper
 
 
 class _ConstantPointForce:
+    name = "point_loads"
+
     def __init__(self, V, point, force):
         self.emb = Embedding(V, np.array([point]))
         self.force = np.array([force])[: len(self.emb.owned)]

@@ -1,0 +1,45 @@
+"""A scene assembles only the models it names (issue 5 §3): what is not named is neither built
+nor on the hot path, and the per-model clocks account for the step time."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import SCENES
+
+from muscle_fenics.scene import load_scene
+from muscle_fenics.simulation import build
+
+SHORT = ["output.fields_every=0", "solver.t_end=0.02"]
+CASES = {
+    # name: (scene, overrides, the models that must be assembled)
+    "bipennate, all": ("bipennate", [],
+                       ["matrix", "fibers", "tendon_springs", "membrane", "inertia"]),
+    "no membrane": ("bipennate", ["membrane.enabled=false"],
+                    ["matrix", "fibers", "tendon_springs", "inertia"]),
+    "no membrane, no springs": ("bipennate", ["membrane.enabled=false",
+                                              "tendon_springs.enabled=false"],
+                                ["matrix", "fibers", "inertia"]),
+    "quasi-static: no mass": ("parallel", ["solver.scheme=quasistatic", "solver.dt=0.01"],
+                              ["matrix", "fibers", "tendon_springs"]),
+    "bare matrix with a point load": ("muscle", [], ["matrix", "point_loads", "inertia"]),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_only_the_named_models_are_assembled_and_clocked(name, tmp_out):
+    scene_name, overrides, expected = CASES[name]
+    sim = build(load_scene(SCENES / f"{scene_name}.toml", SHORT + overrides))
+    assert sorted(sim.models) == sorted(expected)
+    terms = {t.name for t in sim.stepper.physics.vector_terms + sim.stepper.physics.loads}
+    assert terms == set(expected) - {"matrix", "inertia"}
+    assert (sim.stepper.mass is None) == ("inertia" not in expected)
+    assert (sim.membrane is None) == ("membrane" not in expected)
+    summary = sim.run(tmp_out, progress=False)
+    assert summary["status"] == "ok"
+    cost = summary["cost_ms_per_step"]  # the slowest rank's, the same on every rank
+    # every clock belongs to an assembled model or to the solver, and each assembled one ran
+    assert set(cost) == set(expected) | {"solver"}
+    assert all(v > 0 for v in cost.values())
+    # the clocks run inside the steps: together they cannot exceed the stepping time
+    wall_ms = 1e3 * summary["wall_s"] / summary["n_steps"]
+    assert sum(cost.values()) <= wall_ms * (1 + 1e-6)
