@@ -33,7 +33,7 @@ def fiber_rate(F, F_n, a0, dt):
 
 def hill_tension(law, a, lam, rate, fmax):
     """T(λ, λ̇) of :class:`muscle_fenics.hill.HillLaw` ``law`` as a UFL expression."""
-    from muscle_fenics.hill import ForceLength, ForceVelocity
+    from muscle_fenics.hill import POLE_FRACTION, ForceLength, ForceVelocity
 
     if law.force_length == ForceLength.GAUSSIAN:
         fl = ufl.exp(-((lam - 1.0) ** 2) / law.fl_width ** 2)
@@ -47,7 +47,10 @@ def hill_tension(law, a, lam, rate, fmax):
         hyper = vsh * (vmax + rate) / (vsh * vmax - rate)
         conc = ufl.conditional(ufl.lt(rate, -vmax), 0.0, hyper)
         if law.force_velocity == ForceVelocity.PAPER:
-            fv = conc
+            xc = POLE_FRACTION * vsh  # past it, the tangent line (hill.py)
+            line = vsh * (1.0 + xc) / (vsh - xc) \
+                + vsh * (1.0 + vsh) / (vsh - xc) ** 2 * (rate / vmax - xc)
+            fv = ufl.conditional(ufl.gt(rate, xc * vmax), line, conc)
         else:
             c = (fe - 1.0) * vsh / (1.0 + vsh)
             ecc = (fe * rate + c * vmax) / (rate + c * vmax)

@@ -12,7 +12,10 @@ length L, optimal length Lc0, stretch λ = L / Lc0 and stretch rate λ̇ = L̇ /
 - force–velocity, concentric branch (λ̇ ≤ 0), all forms:
       fv = Vsh (Vmax + λ̇) / (Vsh Vmax − λ̇),  Vsh = 0.3,  clipped at 0 for λ̇ < −Vmax;
   eccentric branch (λ̇ > 0):
-  ``ForceVelocity.PAPER``: the same hyperbola, which has a pole at λ̇ = Vsh Vmax;
+  ``ForceVelocity.PAPER``: the same hyperbola, which has a pole at λ̇ = Vsh Vmax; past
+  λ̇_c = POLE_FRACTION · Vsh Vmax (0.95: fv = 25.7 for Vsh = 0.3) it continues as its tangent
+  line (C¹), so that a Newton iterate or a fast stretch beyond the pole sees a steep, finite,
+  still increasing force instead of a sign flip (the bare hyperbola is negative past the pole);
   ``ForceVelocity.BOUNDED`` (default): van den Bogert's bounded hyperbola
       fv = (fv_ecc λ̇ + c Vmax) / (λ̇ + c Vmax),  c = (fv_ecc − 1) Vsh / (1 + Vsh),
   which tends to fv_ecc = 1.3 for fast lengthening and is C¹ at λ̇ = 0 (c is chosen so);
@@ -63,11 +66,22 @@ def _fl(lam, b2, gaussian):
     return f, f * (-2.0 * (lam - 1.0) / b2)
 
 
+POLE_FRACTION = 0.95
+"""Where the paper's eccentric hyperbola hands over to its tangent line (× the pole Vsh Vmax)."""
+
+
 @numba.njit(cache=True, inline="always")
 def _fv(rate, vmax, kind, vsh, fe):
     """(fv, ∂fv/∂λ̇, ∂fv/∂Vmax); kind 0 bounded, 1 paper, 2 none."""
     if kind == 2:
         return 1.0, 0.0, 0.0
+    if kind == 1 and rate > POLE_FRACTION * vsh * vmax:
+        # the tangent line of g(x) = Vsh (1 + x) / (Vsh − x), x = λ̇ / Vmax, at x_c
+        xc = POLE_FRACTION * vsh
+        x = rate / vmax
+        g = vsh * (1.0 + xc) / (vsh - xc)
+        dg = vsh * (1.0 + vsh) / (vsh - xc) ** 2
+        return g + dg * (x - xc), dg / vmax, -dg * x / vmax
     if rate <= 0.0 or kind == 1:  # hyperbola Vsh (V + r) / (Vsh V − r)
         if rate < -vmax:
             return 0.0, 0.0, 0.0

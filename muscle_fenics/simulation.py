@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import dolfinx
 import numpy as np
 import ufl
+from mpi4py import MPI
 
 from muscle_fenics import architecture as arch
 from muscle_fenics.activation import Activation, make_activation
@@ -188,6 +189,7 @@ class Simulation:
     fibers: Fibers | None = None
     plan: FiberPlan | None = None
     membrane: Membrane | None = None
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def n_dofs(self) -> int:
@@ -291,6 +293,7 @@ class Simulation:
             "material_volume_m3": r.material_volume,
             "setup_s": self.setup_s,
             "activation": self.activation.describe(),
+            "warnings": self.warnings,
             **_fiber_summary(self.plan, self.fibers),
         }
 
@@ -328,8 +331,6 @@ def make_solver_options(scene: Scene) -> SolverOptions:
 def build(scene: Scene, comm=None) -> Simulation:
     """Assemble the models the scene names: on its rasterised grid (``embedded``), or on the
     tetrahedral reference mesh (``reference``, :mod:`muscle_fenics.reference`)."""
-    from mpi4py import MPI
-
     if scene.model.kind == ModelKind.REFERENCE:
         from muscle_fenics.reference import build_reference
 
@@ -345,6 +346,7 @@ def build(scene: Scene, comm=None) -> Simulation:
     boundary = Boundary(scene, V, u)
     energy = matrix.energy(u)
     models = ["matrix"]
+    notes: list[str] = []
     activation = make_activation(scene)
     vector_terms = []
     fibers, plan = None, None
@@ -365,6 +367,7 @@ def build(scene: Scene, comm=None) -> Simulation:
                         scene.fibers.rest_stretch)
         vector_terms.append(fibers)
         models.append("fibers")
+        notes.extend(thin_support_warnings(grid, fibers.lines.emb, "fiber points"))
     supports, membrane = embedded_supports(scene, V, surface, morph, models)
     vector_terms += supports
     loads = []
@@ -379,8 +382,33 @@ def build(scene: Scene, comm=None) -> Simulation:
         mass_density=matrix.mass_density(scene.materials.density) if dynamic else None,
         loads=loads, external_energy=boundary.external_energy(), vector_terms=vector_terms,
     )
-    return finish_simulation(scene, surface, grid, u, boundary, physics, models, t0,
-                             activation, fibers, plan, membrane)
+    sim = finish_simulation(scene, surface, grid, u, boundary, physics, models, t0,
+                            activation, fibers, plan, membrane)
+    sim.warnings.extend(notes)
+    return sim
+
+
+THIN_SUPPORT = 1e-3
+"""Cell volume fraction below which embedded points are reported as nearly unsupported."""
+
+
+def thin_support_warnings(grid: Grid, emb, what: str) -> list[str]:
+    """A warning (also logged) when embedded points lie in hexes whose material fraction is
+    below :data:`THIN_SUPPORT`: their forces then act on nodes that almost no matrix holds (the
+    stiffness there scales with the fraction), and quasi-static or Newton solves may stall."""
+    import logging
+
+    phi = sum(grid.phi_cell[t].x.array for t in grid.phi_cell)
+    cell_phi = phi[grid.DG0.dofmap.list.array[emb.cells]]
+    thin = grid.comm.allreduce(int(np.sum(cell_phi < THIN_SUPPORT)))
+    if thin == 0:
+        return []
+    lowest = grid.comm.allreduce(float(cell_phi.min(initial=np.inf)), op=MPI.MIN)
+    msg = (f"{thin} {what} lie in hexes whose material fraction is below {THIN_SUPPORT:g} "
+           f"(lowest {lowest:.3g}): almost no matrix holds them; refine or shift the grid "
+           f"(grid.cells) or move the fibers inward (fibers.margin)")
+    logging.getLogger("muscle_fenics").warning(msg)
+    return [msg]
 
 
 def matrix_laws(scene: Scene) -> dict[str, MatrixLaw]:

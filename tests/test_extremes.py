@@ -15,6 +15,9 @@ from muscle_fenics.scene import load_scene
 from muscle_fenics.simulation import build
 
 RAMP_1 = "activation.ramp={t0=0.0, t1=0.05, a0=0.0, a1=1.0}"
+# a = 1, then 1000 N along x on the belly's centre within 5 ms: the origin half lengthens fast
+PULL = ["activation.constant=1.0", "boundary.ramp_time=0.005", "solver.t_end=0.05",
+        "boundary.loads=[{kind='point', position=[0.05, 0.0, 0.0], force=[1000.0, 0.0, 0.0]}]"]
 CASES = {
     # name: (scene, overrides, must converge)
     "activation 0": ("parallel", ["activation.constant=0.0"], True),
@@ -39,6 +42,12 @@ CASES = {
     "paper fv (eccentric pole), a = 1": (
         "bipennate", [RAMP_1, "fibers.force_velocity=paper"], False),
     "bipennate a = 1, paper membrane": ("bipennate", [RAMP_1], False),
+    "fast lengthening at the fv pole, 1000 N axial pull (newton)": (
+        "parallel", [*PULL, "fibers.force_velocity=paper", "solver.scheme=newton"], True),
+    "fast lengthening at the fv pole, 1000 N axial pull (linearized)": (
+        "parallel", [*PULL, "fibers.force_velocity=paper"], False),
+    "fast lengthening, bounded fv, 1000 N axial pull (linearized)": (
+        "parallel", PULL, False),
     "large transverse pull (200 N)": (
         "muscle", ["boundary.loads=[{kind='point', position=[0.05, 0.0, 0.0], "
                    "force=[0.0, 200.0, 0.0]}]"], False),
@@ -74,3 +83,96 @@ def test_extreme_case_converges_or_stops_cleanly(name, tmp_path):
         assert summary["peak_tendon_force_N"] < 1e-9
     if name == "quasi-static a = 1":  # static: fv = 1 and fl <= 1, so at most F0
         assert 0.5 * sim.plan.F0 < summary["peak_tendon_force_N"] <= sim.plan.F0 * (1 + 1e-9)
+
+
+def _thinned_raster(monkeypatch, fraction: float, cells_of) -> None:
+    """Make :func:`build` use the scene's raster with the hexes ``cells_of(raster)`` scaled to
+    the mean volume fraction ``fraction`` (the way a rasterised sliver of surface looks)."""
+    import dataclasses
+
+    import muscle_fenics.simulation as simulation
+
+    make_raster = simulation.make_raster
+
+    def thinned(scene, surface):
+        r = make_raster(scene, surface)
+        frac = r.fractions.copy()
+        for c in cells_of(r):
+            frac[c] *= fraction / (frac[c].sum() / 8.0)
+        return dataclasses.replace(r, fractions=frac)
+
+    monkeypatch.setattr(simulation, "make_raster", thinned)
+
+
+def _lattice_rows(raster, points) -> np.ndarray:
+    ijk = np.floor((points - raster.origin) / raster.spacing).astype(np.int64)
+    return raster.lookup()[np.ravel_multi_index(ijk.T, raster.shape)]
+
+
+THIN = ["output.fields_every=0", "solver.t_end=0.1", RAMP_1]
+
+
+@pytest.mark.skip_in_parallel
+@pytest.mark.parametrize("scheme", ["linearized", "newton", "quasistatic"])
+def test_hexes_with_vanishing_volume_fraction(scheme, monkeypatch, tmp_path):
+    """Four belly-periphery hexes of the 104-hex grid (no fiber point in them) thinned to
+    φ = 1e-2, 1e-4, 1e-6: their nodes' stiffness and mass scale with φ (near-singular).
+    Every run converges without a warning, and the force tends to a limit as φ → 0 (the
+    hexes' material removed); the linearized scheme may instead stop cleanly (measured: at
+    φ = 1e-4, MINRES finds the Jacobian indefinite). Without fv: with it, the linearized
+    scheme fails on this grid whatever the fractions (README "Envelope")."""
+    overrides = THIN + [f"solver.scheme={scheme}", "grid.cells=80", "fibers.force_velocity=none"]
+    if scheme == "quasistatic":
+        overrides.append("solver.dt=0.01")
+    plain = build(load_scene(SCENES / "parallel.toml", overrides))
+    r = plain.grid.raster
+    with_fibers = set(_lattice_rows(r, plain.fibers.fibers.points))
+    x = r.origin[0] + (r.cells[:, 0] + 0.5) * r.spacing[0]
+    belly = np.abs(x - 0.5 * (x.min() + x.max())) < 0.3 * np.ptp(x)
+    free = [c for c in np.argsort(r.fractions.sum(axis=(1, 2)))
+            if belly[c] and c not in with_fibers][:4]
+    assert len(free) == 4
+    forces = []
+    for phi in (1e-2, 1e-4, 1e-6):
+        with monkeypatch.context() as m:
+            _thinned_raster(m, phi, lambda raster: free)
+            sim = build(load_scene(SCENES / "parallel.toml", overrides))
+        assert sim.warnings == []
+        summary = sim.run(tmp_path / f"{phi:g}", progress=False)
+        if scheme == "linearized" and summary["status"] == "failed":
+            # the thinned hexes strain further and lose ellipticity (MINRES: indefinite);
+            # the run stops cleanly with what it wrote
+            assert "failed after" in summary["message"]
+            print(f"\n[envelope] thin hexes, linearized, φ = {phi:g}: {summary['message']}")
+            return
+        assert summary["status"] == "ok", summary["message"]
+        forces.append(summary["final_tendon_force_N"])
+    print(f"\n[envelope] thin hexes, {scheme}: F(φ = 1e-2, 1e-4, 1e-6) = "
+          + ", ".join(f"{f:.4f}" for f in forces) + " N")
+    assert np.all(np.isfinite(forces))
+    assert abs(forces[2] - forces[1]) <= max(abs(forces[1] - forces[0]), 1e-3 * forces[2])
+
+
+@pytest.mark.skip_in_parallel
+def test_fibers_in_nearly_empty_hexes_are_reported(monkeypatch, tmp_path):
+    """Hexes that hold fiber points thinned to φ = 1e-6: the fibers pull on nodes almost no
+    matrix holds. The build says so (summary ``warnings``), and the run either converges or
+    stops with a clear message; nothing non-finite reaches forces.csv."""
+    plain = build(load_scene(SCENES / "parallel.toml", THIN))
+    r = plain.grid.raster
+    rows = np.unique(_lattice_rows(r, plain.fibers.fibers.points))
+    x = r.origin[0] + (r.cells[rows, 0] + 0.5) * r.spacing[0]
+    rows = rows[np.argsort(np.abs(x - np.median(x)))][:2]
+    _thinned_raster(monkeypatch, 1e-6, lambda raster: rows)
+    sim = build(load_scene(SCENES / "parallel.toml", THIN + ["solver.scheme=quasistatic",
+                                                            "solver.dt=0.01"]))
+    assert len(sim.warnings) == 1 and "fiber points lie in hexes" in sim.warnings[0]
+    summary = sim.run(tmp_path, progress=False)
+    assert "fiber points lie in hexes" in json.loads(
+        (tmp_path / "summary.json").read_text())["warnings"][0]
+    forces = np.atleast_1d(np.genfromtxt(tmp_path / "forces.csv", delimiter=",", names=True))
+    assert all(np.all(np.isfinite(forces[k])) for k in forces.dtype.names)
+    print(f"\n[envelope] fibers in φ = 1e-6 hexes (quasi-static): {summary['status']}; "
+          f"{summary['message'][:120]}")
+    if summary["status"] == "failed":
+        assert "failed after" in summary["message"]

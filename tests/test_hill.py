@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from muscle_fenics.hill import ForceLength, ForceVelocity, HillLaw
+from muscle_fenics.hill import POLE_FRACTION, ForceLength, ForceVelocity, HillLaw
 
 
 def test_paper_formulas():
@@ -37,6 +37,27 @@ def test_bounded_eccentric_branch_is_c1_and_bounded():
     assert np.all(np.diff(law.fv(rates, v)[0]) > 0) and np.all(law.fv(rates, v)[0] < 1.3)
 
 
+def test_paper_branch_continues_past_the_pole_as_its_tangent():
+    """fv of the paper's hyperbola up to 0.95 of its pole λ̇ = Vsh Vmax, then its tangent line:
+    continuous and C¹ at the handover, increasing and finite up to 3× the pole."""
+    law = HillLaw(force_velocity=ForceVelocity.PAPER)
+    v = 8.0
+    pole = 0.3 * v
+    rc = POLE_FRACTION * pole
+    eps = 1e-7
+    f, d, _ = law.fv(np.array([rc - eps, rc + eps]), v)
+    assert f[1] - f[0] == pytest.approx(2 * eps * d[0], rel=1e-4)
+    assert d[1] == pytest.approx(d[0], rel=1e-5)
+    below = law.fv(np.array([0.5 * rc]), v)[0]
+    assert below[0] == pytest.approx(0.3 * (v + 0.5 * rc) / (0.3 * v - 0.5 * rc))
+    rates = np.linspace(0.0, 3 * pole, 301)
+    fv = law.fv(rates, v)[0]
+    assert np.all(np.isfinite(fv)) and np.all(np.diff(fv) > 0)
+    fc, dc, _ = law.fv(np.array([rc]), v)
+    line = fc[0] + dc[0] * (rates[rates > rc] - rc)
+    assert np.allclose(fv[rates > rc], line, rtol=1e-6)
+
+
 LAWS = [HillLaw(), HillLaw(force_velocity=ForceVelocity.PAPER), HillLaw(passive=True),
         HillLaw(force_length=ForceLength.NONE, force_velocity=ForceVelocity.NONE)]
 
@@ -46,7 +67,7 @@ def test_force_derivatives_by_central_differences(law):
     rng = np.random.default_rng(4)
     a = 0.7
     lam = rng.uniform(0.5, 1.6, 400)
-    rate = rng.uniform(-3.0, 1.5, 400)
+    rate = rng.uniform(-3.0, 6.0, 400)  # past the paper's pole (1.5 … 2.5 here) too
     rate = rate[np.abs(rate) > 1e-3]
     lam = lam[: len(rate)]
     T, T_lam, T_rate = law.force(a, lam, rate, 6.5)

@@ -32,7 +32,7 @@ def test_ufl_hill_law_equals_the_discrete_one(law, comm):
     mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_SELF, 1, 1, 1)
     rng = np.random.default_rng(5)
     lam = rng.uniform(0.6, 1.5, 40)
-    rate = rng.uniform(-4.0, 1.5, 40)
+    rate = rng.uniform(-4.0, 6.0, 40)  # the paper's pole lies at λ̇ = 1.5 … 3 here
     expected = law.force(0.6, lam, rate, 3.0)[0]
     for k in range(len(lam)):
         expr = hill_tension(law, 0.6, ufl.as_ufl(lam[k]), ufl.as_ufl(rate[k]), 3.0)
