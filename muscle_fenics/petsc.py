@@ -140,6 +140,10 @@ class SplitForm:
     def create_vector(self) -> PETSc.Vec:
         return dolfinx.fem.petsc.create_vector(self.parts[0])
 
+    def assemble_scalar(self) -> float:
+        """The rank-local value of a functional (reduce it over ranks)."""
+        return sum(dolfinx.fem.assemble_scalar(p) for p in self.parts)
+
     def create_matrix(self) -> PETSc.Mat:
         return dolfinx.fem.petsc.create_matrix(self.parts[0])
 

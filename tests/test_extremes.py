@@ -176,3 +176,71 @@ def test_fibers_in_nearly_empty_hexes_are_reported(monkeypatch, tmp_path):
           f"{summary['message'][:120]}")
     if summary["status"] == "failed":
         assert "failed after" in summary["message"]
+
+
+def _mechanical_energy(sim, energy_form) -> float:
+    """KE + Ψ_matrix + Ψ_springs + Ψ_fibers (J) at the last accepted state. The fibers' part is
+    the potential of their fv = 1 force, Ψ = a F0/Nbf Lc0 ∫₁^λ fl = a F0/Nbf Lc0 (b√π/2)
+    erf((λ − 1)/b) per segment; fv − 1 only dissipates ((fv − 1) λ̇ ≥ 0), as does damping."""
+    from math import pi, sqrt
+
+    from scipy.special import erf
+
+    st = sim.stepper
+    n = len(st.mass.array)
+    ke = 0.5 * float(np.sum(st.mass.array * st.v_n.x.array[:n] ** 2))
+    psi = energy_form.assemble_scalar()
+    total = sim.grid.comm.allreduce(ke + psi)
+    u = sim.u.x.array
+    for term in st.physics.vector_terms:
+        lines = term.lines
+        x = lines.positions(u)
+        seg = lines.segments
+        L0 = lines.rest_length
+        lam = np.linalg.norm(x[seg[:, 1]] - x[seg[:, 0]], axis=1) / L0
+        if term.name == "tendon_springs":
+            total += float(np.sum(0.5 * term.EA * L0 * (lam - 1.0) ** 2))
+        else:
+            b = term.law.fl_width
+            a = float(term.activation(st.t_new))
+            total += float(np.sum(a * term.fmax * L0 * b * sqrt(pi) / 2
+                                  * erf((lam - 1.0) / b)))
+    return total
+
+
+@pytest.mark.skip_in_parallel
+@pytest.mark.parametrize("scheme", ["linearized", "newton"])
+def test_long_damped_run_keeps_its_energy_bounded(scheme):
+    """10⁴ steps (Δt = 1 ms, 10 s) of the parallel muscle after a sudden a = 0.5, damped by
+    α = 20 /s: with the activation constant, KE + stored energy (matrix, springs, the fibers'
+    fl potential) is a Lyapunov function of the semi-discrete system; backward Euler may add
+    O(Δt²) where the stiffness is negative (the fibers' fl), so it must stay bounded by its
+    first-step value, settle, and the run must end at the quasi-static equilibrium. The energy
+    is assembled as a SplitForm: one form mixing quadrature degrees is miscompiled by FFCx 0.5
+    (measured here: 1.85 J instead of 0.155 J; README "Findings")."""
+    from muscle_fenics.petsc import SplitForm
+
+    overrides = ["output.fields_every=0", "activation.constant=0.5", "solver.dt=0.001",
+                 "solver.t_end=10.0", "solver.rayleigh_mass=20.0", f"solver.scheme={scheme}"]
+    sim = build(load_scene(SCENES / "parallel.toml", overrides))
+    energy = SplitForm(sim.stepper.physics.energy)
+    E, forces = [], []
+    for k in range(10_000):
+        sim.stepper.advance(k * 1e-3, (k + 1) * 1e-3)
+        if k % 20 == 0 or k == 9_999:
+            E.append(_mechanical_energy(sim, energy))
+            forces.append(sim.tendon_forces()["insertion"])
+    E, forces = np.array(E), np.array(forces)
+    assert np.all(np.isfinite(E)) and np.all(np.isfinite(forces))
+    rise = np.max(E[1:] - E[0]) / abs(E[0] - E[-1])
+    print(f"\n[envelope] 10⁴ damped steps ({scheme}): E {E[0]:.4g} → {E[-1]:.4g} J, largest rise "
+          f"above the first sample {100 * max(rise, 0):.2g} % of the drop, "
+          f"force {forces[-1]:.4f} N, {sim.stepper.total_newton} Newton iterations")
+    assert rise < 0.01  # bounded by its value after the activation step
+    assert np.ptp(E[-50:]) < 1e-6 * abs(E[0] - E[-1])  # settled
+    static = build(load_scene(SCENES / "parallel.toml", [
+        "output.fields_every=0", "activation.ramp={t0=0.0, t1=0.05, a0=0.0, a1=0.5}",
+        "solver.scheme=quasistatic"]))
+    for k in range(6):
+        static.stepper.advance(0.01 * k, 0.01 * (k + 1))
+    assert forces[-1] == pytest.approx(static.tendon_forces()["insertion"], rel=1e-4)
