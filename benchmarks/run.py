@@ -8,7 +8,8 @@ For each case the scene is built once (compilation and set-up excluded), then st
 ``--steps`` times per repeat from the rest state; the median steps/s over the repeats is
 reported, with the bare matrix (the same grid without fibers and springs, pulled instead by the
 demo's transverse point load so that it deforms) measured in the same run for the ratio.
-Writes DIR/bench.json and DIR/bench.md. One MPI rank.
+Writes DIR/bench.json and DIR/bench.md (with what each model costs per step, from the
+stepper's clocks). One MPI rank.
 """
 
 from __future__ import annotations
@@ -61,7 +62,8 @@ def measure(overrides, with_fibers, steps, repeats):
         rates.append(steps / (time.perf_counter() - t0))
         info = {"n_cells": sim.grid.raster.n_cells, "n_dofs": sim.n_dofs,
                 "n_segments": len(sim.fibers.fibers.segments) if sim.fibers else 0,
-                "newton_per_step": sim.stepper.total_newton / steps}
+                "newton_per_step": sim.stepper.total_newton / steps,
+                "cost_ms_per_step": sim.stepper.cost_per_step(steps)}
     return statistics.median(rates), rates, info
 
 
@@ -91,6 +93,15 @@ def main():
         lines.append(f"| {r['case']} | {r['n_cells']} | {r['n_segments']} | "
                      f"{r['steps_per_s']:.0f} | {r['newton_per_step']:.2f} | "
                      f"{r['cost_vs_bare_matrix']:.1f} |")
+    models = ["fibers", "tendon_springs", "membrane", "matrix", "inertia", "point_loads",
+              "solver"]
+    lines += ["", "What each model costs per step (ms, the stepper's clocks, last repeat; — : not "
+              "assembled):", "", "| case | " + " | ".join(models) + " |",
+              "|---|" + "---|" * len(models)]
+    for r in rows:
+        c = r["cost_ms_per_step"]
+        lines.append(f"| {r['case']} | " + " | ".join(
+            f"{c[m]:.2f}" if m in c else "—" for m in models) + " |")
     (args.out / "bench.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
