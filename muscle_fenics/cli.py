@@ -25,8 +25,11 @@ def _parser() -> argparse.ArgumentParser:
                      metavar="KEY=VALUE", help="override a scene key (TOML value)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--tolerance", type=float, default=None,
-                     help="pick the coarsest grid whose peak tendon force is within this "
-                          "relative error of the reference (calibrated once, cached)")
+                     help="pick the coarsest grid whose tendon force time course is within "
+                          "this fraction of the reference's peak (calibrated once, cached)")
+    run.add_argument("--calibrate-until", type=float, default=0.2, metavar="SECONDS",
+                     help="the calibration window for --tolerance: t <= min(t_end, SECONDS); "
+                          "0: the whole t_end (default 0.2)")
     check = sub.add_parser("check", help="validate a scene and print its grid")
     check.add_argument("scene", type=Path)
     check.add_argument("--set", dest="overrides", action="append", default=[],
@@ -110,11 +113,14 @@ def main(argv: list[str] | None = None) -> int:
 
             if not 0 < args.tolerance < 1:
                 return _fail(f"--tolerance = {args.tolerance}: must be in (0, 1)")
+            if not args.calibrate_until >= 0:
+                return _fail(f"--calibrate-until = {args.calibrate_until}: must be >= 0 s")
             from muscle_fenics.autores import CalibrationError
 
             try:
-                row, why = choose(calibrate(args.scene, args.overrides, MPI.COMM_WORLD),
-                                  args.tolerance)
+                table = calibrate(args.scene, args.overrides, MPI.COMM_WORLD,
+                                  args.calibrate_until)
+                row, why = choose(table, args.tolerance)
             except CalibrationError as exc:
                 return _fail(f"{args.scene}: --tolerance {args.tolerance}: {exc}")
             if MPI.COMM_WORLD.rank == 0:

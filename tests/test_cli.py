@@ -157,7 +157,9 @@ def test_bench_quick_writes_the_trade(tmp_path):
 def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monkeypatch,
                                                                   capsys):
     """--tolerance calibrates against the reference once (then from the cache) and runs the
-    coarsest candidate grid whose peak force error is within the tolerance."""
+    coarsest candidate grid whose force time-course error is within the tolerance; that error
+    bounds the peak-force error (|max|F| − max|F_ref|| ≤ max|F − F_ref|); another window is
+    another calibration."""
     from muscle_fenics import autores
     from muscle_fenics.autores import choose
 
@@ -165,7 +167,8 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
     monkeypatch.setattr(autores, "CANDIDATES", (1, 18, 40, 80))  # the suite's time budget
     args = ["run", str(SCENES / "parallel.toml"), "--quiet", "--tolerance", "0.05",
             "--set", "solver.t_end=0.02", "--set", "reference.cell_size=0.014",
-            "--set", "output.fields_every=0", "--set", "activation.constant=0.5"]
+            "--set", "output.fields_every=0",
+            "--set", "activation.ramp={t0=0.0, t1=0.02, a0=0.0, a1=0.5}"]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     first = capsys.readouterr().out
     assert "auto-resolution: grid.cells = " in first and "calibrated now" in first
@@ -175,10 +178,15 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
     coarser = [r for r in table["rows"] if r["n_cells"] is not None
                and r["n_cells"] < row["n_cells"]]
     assert row["error"] <= 0.05 and all(r["error"] > 0.05 for r in coarser)
+    assert all(r["peak_error"] <= r["error"] + 1e-12 for r in table["rows"] if r["error"])
+    assert table["t_end_s"] == 0.02
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["n_cells"] == row["n_cells"]
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     assert "cached" in capsys.readouterr().out
+    assert main([*args, "--calibrate-until", "0.01", "--out", str(tmp_path / "w")]) == 0
+    assert "calibrated now" in capsys.readouterr().out
+    assert len(list((tmp_path / "cache").glob("calibration-*.json"))) == 2
     # no activation before t_end: nothing to calibrate against, a clear error
     status = main(["run", str(SCENES / "parallel.toml"), "--quiet", "--tolerance", "0.05",
                    "--out", str(tmp_path / "c"), "--set", "solver.t_end=0.01",
