@@ -47,6 +47,11 @@ def ksp_reason_name(reason: int) -> str:
     return KSP_REASONS.get(reason, str(reason))
 
 
+MATRIX_TYPE = "baij"
+"""Jacobians are block AIJ (3×3 blocks of the vector displacement): measured on the bipennate
+coarse scene, DOLFINx's matrix assembly 0.68 → 0.28 ms and the embedded terms' block inserts
+(``setValuesBlockedIJV``) 0.19 → 0.035 ms per call against AIJ; the 640-hex LU factorises
+faster too (PETSc's LU 193 → 124 ms)."""
 MUMPS_ABOVE = 3000
 """Serial systems larger than this (global dofs) are factorised by MUMPS: PETSc's own LU took
 0.65 s per factorisation of the 8k-dof P2 reference against MUMPS's 0.05 s (measured)."""
@@ -145,7 +150,7 @@ class SplitForm:
         return sum(dolfinx.fem.assemble_scalar(p) for p in self.parts)
 
     def create_matrix(self) -> PETSc.Mat:
-        return dolfinx.fem.petsc.create_matrix(self.parts[0])
+        return dolfinx.fem.petsc.create_matrix(self.parts[0], MATRIX_TYPE)
 
     def assemble_vector(self, b: PETSc.Vec) -> None:
         """b += Σ parts (local, ghosts not accumulated)."""
@@ -193,7 +198,7 @@ def create_extended_matrix(form, index_map, rows_global, cols_global) -> PETSc.M
     for r in np.unique(lr):
         pattern.insert(np.array([r], dtype=np.int32), np.unique(lc[lr == r]))
     pattern.assemble()
-    A = dolfinx.cpp.la.petsc.create_matrix(form.mesh.comm, pattern, "aij")
+    A = dolfinx.cpp.la.petsc.create_matrix(form.mesh.comm, pattern, MATRIX_TYPE)
     if not np.all(ok) or form.mesh.comm.size > 1:
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
     return A
