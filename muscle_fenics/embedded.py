@@ -17,7 +17,11 @@ G_a,i. A Jacobian update is then one compiled sparse product S·H, built once, a
 - general elements (triangles): H_aj = Σ_b K_ab G_b,j per element first ("folded"), then
   block(i, j) = Σ_a G_a,i H_aj — m·k² weights per element instead of m²·k²;
 - line elements, whose tangents are K_ab = s_a s_b K with s = (−1, +1) ("collapsed"): H = K,
-  block(i, j) = g_i g_j K with g = Σ_a s_a G_a, one K per element.
+  block(i, j) = g_i g_j K with g = Σ_a s_a G_a, one K per element;
+- where the tangent is symmetric (``symmetric = True``: K_ba = K_abᵀ, the hyperelastic
+  membrane and rate-independent lines, K = α I + β ê êᵀ) only the blocks with i ≤ j are summed
+  and block(j, i) = block(i, j)ᵀ is copied; a rate-dependent line's tangent is not symmetric
+  (∂λ̇/∂x carries the velocity's component across ê).
 
 MPI: every rank knows all vertex positions (one allreduce of the owned points' J u) and
 evaluates all elements identically; each rank adds Jᵀ r for the vertices it owns, and the
@@ -45,10 +49,9 @@ from muscle_fenics.state import StepState
 
 
 @numba.njit(cache=True)
-def _block_values(indptr, col, weight, K, mask):
-    """values[b] = mask[b] ∘ Σ_j weight[j] K[col[j]] for the node-pair blocks b (CSR rows);
-    K and mask flattened to 9 per column/block (scalar accumulators: 2.7× faster than a 3×3
-    temporary, measured)."""
+def _block_values(indptr, col, weight, K):
+    """values[b] = Σ_j weight[j] K[col[j]] for the node-pair blocks b (CSR rows), K flattened
+    to 9 per column (scalar accumulators: 2.7× faster than a 3×3 temporary, measured)."""
     n = indptr.shape[0] - 1
     values = np.empty((n, 9))
     for b in range(n):
@@ -65,17 +68,36 @@ def _block_values(indptr, col, weight, K, mask):
             a6 += w * K[s, 6]
             a7 += w * K[s, 7]
             a8 += w * K[s, 8]
-        m = mask[b]
-        values[b, 0] = a0 * m[0]
-        values[b, 1] = a1 * m[1]
-        values[b, 2] = a2 * m[2]
-        values[b, 3] = a3 * m[3]
-        values[b, 4] = a4 * m[4]
-        values[b, 5] = a5 * m[5]
-        values[b, 6] = a6 * m[6]
-        values[b, 7] = a7 * m[7]
-        values[b, 8] = a8 * m[8]
+        values[b, 0] = a0
+        values[b, 1] = a1
+        values[b, 2] = a2
+        values[b, 3] = a3
+        values[b, 4] = a4
+        values[b, 5] = a5
+        values[b, 6] = a6
+        values[b, 7] = a7
+        values[b, 8] = a8
     return values
+
+
+@numba.njit(cache=True)
+def _mirror(upper, src, transposed, mask):
+    """All blocks from the upper ones (row ≤ column): block b is upper[src[b]], transposed
+    where ``transposed[b]`` (the tangent is symmetric: block(j, i) = block(i, j)ᵀ), times the
+    Dirichlet mask."""
+    n = src.shape[0]
+    out = np.empty((n, 9))
+    for b in range(n):
+        u = upper[src[b]]
+        m = mask[b]
+        if transposed[b]:
+            for r in range(3):
+                for c in range(3):
+                    out[b, 3 * r + c] = u[3 * c + r] * m[3 * r + c]
+        else:
+            for k in range(9):
+                out[b, k] = u[k] * m[k]
+    return out
 
 
 @numba.njit(cache=True)
@@ -108,8 +130,10 @@ class EmbeddedElements:
     """
 
     def __init__(self, V, points: np.ndarray, elements: np.ndarray, what: str,
-                 collapse_signs: tuple[float, ...] | None = None, tolerance: float = 0.0):
+                 collapse_signs: tuple[float, ...] | None = None, tolerance: float = 0.0,
+                 symmetric: bool = False):
         self.V = V
+        self.symmetric = symmetric
         self.comm = V.mesh.comm
         self.points = np.ascontiguousarray(points, dtype=np.float64)
         self.elements = np.ascontiguousarray(elements, dtype=np.int64)
@@ -244,11 +268,19 @@ class EmbeddedElements:
                 col_l.append(np.broadcast_to(mine[group][:, None, None], shape3).reshape(-1))
         rows, cols = np.concatenate(rows_l), np.concatenate(cols_l)
         w, col = np.concatenate(w_l), np.concatenate(col_l)
-        keep = w != 0.0
+        # a symmetric tangent: only the blocks with row ≤ column are summed
+        keep = (w != 0.0) & ((rows <= cols) if self.symmetric else True)
         rows, cols, w, col = rows[keep], cols[keep], w[keep], col[keep]
-        unique, inverse = np.unique(rows * n_nodes + cols, return_inverse=True)
+        upper, inverse = np.unique(rows * n_nodes + cols, return_inverse=True)
         n_cols = m_v * len(key) if folded else n_el
-        S = scipy.sparse.csr_matrix((w, (inverse.reshape(-1), col)), shape=(len(unique), n_cols))
+        S = scipy.sparse.csr_matrix((w, (inverse.reshape(-1), col)), shape=(len(upper), n_cols))
+        r_up, c_up = upper // n_nodes, upper % n_nodes
+        off = np.flatnonzero(r_up != c_up) if self.symmetric else np.zeros(0, dtype=np.int64)
+        every = np.concatenate([upper, c_up[off] * n_nodes + r_up[off]])
+        order = np.argsort(every)
+        unique = every[order]
+        src = np.concatenate([np.arange(len(upper)), off])[order]
+        transposed = (np.arange(len(every)) >= len(upper))[order]
         urows, ucols = unique // n_nodes, unique % n_nodes
         row_ids, ncol = np.unique(urows, return_counts=True)
         indptr = np.concatenate([[0], np.cumsum(ncol)]).astype(np.int32)
@@ -256,6 +288,7 @@ class EmbeddedElements:
             "S": S, "rows": urows, "cols": ucols, "rowmap": row_ids.astype(np.int32),
             "indptr": indptr, "indices": ucols.astype(np.int32),
             "mask": np.ones((len(unique), 9)),
+            "src": src.astype(np.int64), "transposed": transposed,
             # stage 1 of the folded path: merged-node weights G (keys, m) per element
             "fold": (mine, starts.astype(np.int64), counts.astype(np.int64),
                      np.ascontiguousarray(G)) if folded else None,
@@ -277,7 +310,8 @@ class EmbeddedElements:
         K = np.ascontiguousarray(K, dtype=np.float64)
         if m["fold"] is not None:
             K = _fold(*m["fold"], K.reshape(len(self.elements), self.elements.shape[1], -1, 9))
-        values = _block_values(S.indptr, S.indices, S.data, K.reshape(-1, 9), m["mask"])
+        upper = _block_values(S.indptr, S.indices, S.data, K.reshape(-1, 9))
+        values = _mirror(upper, m["src"], m["transposed"], m["mask"])
         # petsc4py's blocked IJV takes each 3×3 block's values contiguously (row-major)
         A.setValuesBlockedIJV(m["indptr"], m["indices"], values.reshape(-1),
                               addv=ADD, rowmap=m["rowmap"])

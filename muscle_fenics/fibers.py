@@ -16,7 +16,7 @@ import typing
 import numpy as np
 
 from muscle_fenics.architecture import FiberSet
-from muscle_fenics.hill import HillLaw
+from muscle_fenics.hill import ForceVelocity, HillLaw
 from muscle_fenics.lines import EmbeddedLines
 from muscle_fenics.state import StepState
 
@@ -56,7 +56,8 @@ class Fibers(_LineModel):
         self.law = law
         self.activation = activation
         self.F0 = max_isometric_force
-        self.lines = EmbeddedLines(V, fibers.points, fibers.segments, what="fiber points")
+        self.lines = EmbeddedLines(V, fibers.points, fibers.segments, what="fiber points",
+                                   rate_dependent=law.force_velocity != ForceVelocity.NONE)
         if rest_stretch <= 0:
             raise ValueError(f"fibers.rest_stretch = {rest_stretch}: must be > 0")
         self.lines.rest_length = self.lines.rest_length / rest_stretch  # Lc0 = L_initial / λ_rest
@@ -85,7 +86,8 @@ class TendonSprings(_LineModel):
         self.springs = springs
         self.EA = youngs_modulus * cross_section
         self.lines = EmbeddedLines(V, springs.points, springs.segments,
-                                   what="tendon spring points", tolerance=tolerance)
+                                   what="tendon spring points", tolerance=tolerance,
+                                   rate_dependent=False)
 
     def tension(self, state: StepState):
         def T(lam, rate):

@@ -21,9 +21,9 @@ class EmbeddedLines(EmbeddedElements):
     """Segments between embedded points, with a tension law per segment set by the owner."""
 
     def __init__(self, V, points: np.ndarray, segments: np.ndarray, what: str,
-                 tolerance: float = 0.0):
+                 tolerance: float = 0.0, rate_dependent: bool = True):
         super().__init__(V, points, segments, what, collapse_signs=(-1.0, 1.0),
-                         tolerance=tolerance)
+                         tolerance=tolerance, symmetric=not rate_dependent)
         self.segments = self.elements
         L0 = np.linalg.norm(self.points[self.segments[:, 1]] - self.points[self.segments[:, 0]],
                             axis=1)

@@ -174,7 +174,8 @@ class Membrane:
         self.law = law
         self.G, self.A0 = reference_geometry(sheet.points, sheet.triangles)
         self.elements = EmbeddedElements(V, sheet.points, sheet.triangles,
-                                         what="membrane points", tolerance=tolerance)
+                                         what="membrane points", tolerance=tolerance,
+                                         symmetric=True)
 
     def evaluate(self, state: StepState):
         """(W, r, K) at ``state`` (cached by ``state.version``)."""

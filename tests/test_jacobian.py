@@ -21,6 +21,7 @@ FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
     ("muscle", ["solver.scheme=linearized", "grid.volumetric=full"]),
     ("parallel", ["solver.scheme=quasistatic", *FIBERS]),
     ("bipennate", ["solver.scheme=newton", *FIBERS]),
+    ("bipennate", ["solver.scheme=newton", "fibers.force_velocity=none", *FIBERS]),
     ("pennate", ["solver.scheme=linearized", "fibers.force_velocity=paper", "solver.dt=0.1",
                  *FIBERS]),
     ("bipennate", ["solver.scheme=newton", "membrane.enabled=true",
@@ -29,7 +30,8 @@ FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
                    "membrane.youngs_modulus=2e8", "tendon_springs.youngs_modulus=2e8",
                    *FIBERS]),
 ], ids=["quasistatic", "newton-rayleigh", "linearized-full", "parallel-quasistatic",
-        "bipennate-newton", "pennate-paper-fv", "bipennate-membrane", "reference-p2"])
+        "bipennate-newton", "bipennate-fv-none", "pennate-paper-fv", "bipennate-membrane",
+        "reference-p2"])
 def test_jacobian_matches_central_differences(scene, overrides):
     sim = build(load_scene(SCENES / f"{scene}.toml", overrides))
     st = sim.stepper
