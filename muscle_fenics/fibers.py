@@ -1,5 +1,13 @@
 """Embedded Hill fibers and tendon springs: line models inside the coarse hexes (paper Sec. 2.3).
 
+With ``linearize_rates`` (the ``linearized`` scheme) the fibers' velocity dependence is
+linearised about the last accepted step's rates, as SOFA's implicit Euler linearises forces
+about (x_n, v_n): within a step T̃(λ, λ̇) = T(λ, λ̇_n) + D_n (λ̇ − λ̇_n), D_n = ∂T/∂λ̇ at
+(λ_n, λ̇_n), so that the one Newton iteration, which starts from u_n (λ̇ = 0), sees the fv
+slope of the motion under way instead of the one at rest (measured, verification protocol:
+`linearized` against `newton` from −3.5 / −12.3 / −2.6 % to +0.4 / −0.2 / +0.04 % for the
+parallel / pennate / bipennate coarse models).
+
 Every segment of every fiber is a Hill contractile element (:mod:`muscle_fenics.hill`) with
 optimal length Lc0 = its initial length (the paper: "Lc0 was automatically set as initial fiber
 length"; ``fibers.rest_stretch`` = λ_rest sets Lc0 = L_initial / λ_rest instead) and maximal
@@ -49,7 +57,8 @@ class Fibers(_LineModel):
     name = "fibers"
 
     def __init__(self, V, fibers: FiberSet, law: HillLaw, max_isometric_force: float,
-                 activation: typing.Callable[[float], float], rest_stretch: float = 1.0):
+                 activation: typing.Callable[[float], float], rest_stretch: float = 1.0,
+                 linearize_rates: bool = False):
         if max_isometric_force <= 0:
             raise ValueError(f"fibers.max_isometric_force = {max_isometric_force}: must be > 0")
         self.fibers = fibers
@@ -63,14 +72,40 @@ class Fibers(_LineModel):
         self.lines.rest_length = self.lines.rest_length / rest_stretch  # Lc0 = L_initial / λ_rest
         self.fmax = max_isometric_force / fibers.n_fibers
         self.last_tension = np.zeros(len(fibers.segments))
+        self.linearize_rates = linearize_rates and law.force_velocity != ForceVelocity.NONE
+        self._rates_n = None
 
     def tension(self, state: StepState):
         a = float(self.activation(state.t))
+        if self.linearize_rates and state.dt is not None and state.v_n is not None:
+            rate_n, D_n = self._linearization(state, a)
+
+            def T_lin(lam, rate):  # T(λ, λ̇_n) + D_n (λ̇ − λ̇_n)
+                T, T_lam, _ = self.law.force(a, lam, rate_n, self.fmax)
+                return T + D_n * (rate - rate_n), T_lam, D_n
+
+            return T_lin
 
         def T(lam, rate):  # rate is 0 when quasi-static (see segments.segment_state)
             return self.law.force(a, lam, rate, self.fmax)
 
         return T
+
+    def _linearization(self, state: StepState, a: float):
+        """(λ̇_n, D_n = ∂T/∂λ̇ at (λ_n, λ̇_n)) per segment, once per step attempt."""
+        key = (state.t, state.dt)
+        if self._rates_n is None or self._rates_n[0] != key:
+            lines = self.lines
+            x_n = lines.previous_positions(state)
+            v_n = lines.positions(state.v_n) - lines.points
+            seg = lines.segments
+            d = x_n[seg[:, 1]] - x_n[seg[:, 0]]
+            L_n = np.linalg.norm(d, axis=1)
+            rate_n = np.einsum("sk,sk->s", d / L_n[:, None],
+                               v_n[seg[:, 1]] - v_n[seg[:, 0]]) / lines.rest_length
+            _, _, D_n = self.law.force(a, L_n / lines.rest_length, rate_n, self.fmax)
+            self._rates_n = (key, (rate_n, D_n))
+        return self._rates_n[1]
 
     def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
         self.last_tension = self.lines.add_residual(b_local, state, self.tension(state))

@@ -364,7 +364,8 @@ def build(scene: Scene, comm=None) -> Simulation:
                 f"surface, e.g. at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m",
             )
         fibers = Fibers(V, fiber_set, hill_law(scene), plan.F0, activation,
-                        scene.fibers.rest_stretch)
+                        scene.fibers.rest_stretch,
+                        linearize_rates=scene.solver.scheme == Scheme.LINEARIZED)
         vector_terms.append(fibers)
         models.append("fibers")
         notes.extend(thin_support_warnings(grid, fibers.lines.emb, "fiber points"))

@@ -10,7 +10,8 @@ import numpy as np
 @dataclass(frozen=True, slots=True)
 class StepState:
     """Local displacement arrays (owned + ghost, ghosts current) now and at the last accepted
-    step, the step Δt (None when quasi-static: no rates), and the time t of the new state."""
+    step, the step Δt (None when quasi-static: no rates), the time t of the new state, and the
+    velocity v_n of the last accepted step (None: at rest / not known)."""
 
     u: np.ndarray
     u_n: np.ndarray
@@ -18,3 +19,4 @@ class StepState:
     t: float
     version: int = -1
     """Changes whenever u, u_n, dt or t change (-1: unknown): lets models reuse work."""
+    v_n: np.ndarray | None = None

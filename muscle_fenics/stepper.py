@@ -276,7 +276,8 @@ class Stepper:
     def _step_state(self) -> StepState:
         dynamic = self.options.scheme != Scheme.QUASISTATIC
         return StepState(self.physics.u.x.array, self.u_n.x.array,
-                         float(self.dt.value) if dynamic else None, self.t_new, self._version)
+                         float(self.dt.value) if dynamic else None, self.t_new, self._version,
+                         self.v_n.x.array if dynamic else None)
 
     def cost_per_step(self, n_steps: int) -> dict[str, float]:
         """:attr:`cost` in ms per step over ``n_steps`` (set-up excluded), the slowest rank's,

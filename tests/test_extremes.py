@@ -39,9 +39,12 @@ CASES = {
     "descending limb, λ_rest = 1.6": ("parallel", [RAMP_1, "fibers.rest_stretch=1.6"], False),
     "descending limb, λ_rest = 1.3 (newton)": (
         "parallel", [RAMP_1, "fibers.rest_stretch=1.3", "solver.scheme=newton"], False),
-    "paper fv (eccentric pole), a = 1": (
-        "bipennate", [RAMP_1, "fibers.force_velocity=paper"], False),
-    "bipennate a = 1, paper membrane": ("bipennate", [RAMP_1], False),
+    "paper fv (eccentric pole), a = 1 (linearized)": (
+        "bipennate", [RAMP_1, "fibers.force_velocity=paper", "solver.scheme=linearized"], False),
+    "bipennate a = 1, paper membrane (linearized)": (
+        "bipennate", [RAMP_1, "solver.scheme=linearized"], False),
+    "bipennate a = 1, paper membrane (newton)": (
+        "bipennate", [RAMP_1, "solver.scheme=newton"], True),
     "fast lengthening at the fv pole, 1000 N axial pull (newton)": (
         "parallel", [*PULL, "fibers.force_velocity=paper", "solver.scheme=newton"], True),
     "fast lengthening at the fv pole, 1000 N axial pull (linearized)": (
