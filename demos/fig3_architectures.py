@@ -10,7 +10,8 @@
 # Run: `python demos/fig3_architectures.py [--out DIR] [--quick]` (`--quick`: coarse grid and a
 # shortened burst only, for the test suite). Both grids run `newton` with Δt = 10 ms, so that
 # they differ by resolution only: with the scenes' `linearized` the 640-hex runs are cut back to
-# failure near a ≈ 0.4, and on the coarse grid `linearized` lags `newton` by ≈10 %.
+# failure near a ≈ 0.4, and on the coarse grid `linearized` lagged `newton` by ≈10 % (before its
+# fv linearisation about the last step's rates, README "Findings").
 
 # %%
 import argparse

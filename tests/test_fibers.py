@@ -122,3 +122,17 @@ def test_fibers_on_two_ranks_give_the_serial_forces(tmp_path):
     s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
     assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-8, atol=1e-9 * np.abs(s[:, 2]).max())
     assert summary["n_fibers"] == 150 and "fibers" in summary["models"]
+
+
+@pytest.mark.parametrize("arch", ["parallel", "pennate", "bipennate"])
+def test_linearized_follows_newton_on_the_verification_ramp(arch):
+    """One Newton iteration per step (fv linearised about the last step's rates) against
+    Newton to convergence, coarse grid, a → 0.5 in 0.1 s, held to 0.2 s (the verification
+    protocol, 200 MPa aponeurosis): the final tendon forces agree within 1 % (measured
+    0.4 / 0.2 / 0.04 %; fv linearised at rest instead: 3.5 / 12.3 / 2.6 %)."""
+    from muscle_fenics.bench import run_protocol
+
+    lin = run_protocol(arch, ["solver.scheme=linearized"])
+    newton = run_protocol(arch, ["solver.scheme=newton"])
+    assert lin["status"] == newton["status"] == "ok"
+    assert lin["forces"][-1] == pytest.approx(newton["forces"][-1], rel=0.01)
