@@ -24,6 +24,7 @@ from pathlib import Path
 
 from muscle_fenics.scene import apply_overrides, scene_from_dict
 from muscle_fenics.simulation import build
+from muscle_fenics.stepper import StepFailure
 
 SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
 
@@ -56,9 +57,12 @@ def measure(overrides, with_fibers, steps, repeats):
     for _ in range(repeats):
         sim = build(scene)
         t0 = time.perf_counter()
-        for k in range(steps):
-            sim.stepper.advance(k * 0.005, (k + 1) * 0.005)
-            sim.tendon_forces()
+        try:
+            for k in range(steps):
+                sim.stepper.advance(k * 0.005, (k + 1) * 0.005)
+                sim.tendon_forces()
+        except StepFailure as exc:
+            return None, [], {"failed": str(exc)}
         rates.append(steps / (time.perf_counter() - t0))
         info = {"n_cells": sim.grid.raster.n_cells, "n_dofs": sim.n_dofs,
                 "n_segments": len(sim.fibers.fibers.segments) if sim.fibers else 0,
@@ -80,16 +84,20 @@ def main():
         scheme = next(o.split("=")[1] for o in overrides if o.startswith("solver.scheme"))
         rows.append({"case": name, "scheme": scheme, "steps_per_s": median, "repeats": rates,
                      **info})
-        print(f"{name:32s} {median:7.1f} steps/s  {info}", flush=True)
+        print(f"{name:32s} {median or 0.0:7.1f} steps/s  {info}", flush=True)
     bare = {"linearized": rows[-2]["steps_per_s"], "newton": rows[-1]["steps_per_s"]}
     for r in rows:
-        r["cost_vs_bare_matrix"] = bare[r["scheme"]] / r["steps_per_s"]
+        r["cost_vs_bare_matrix"] = bare[r["scheme"]] / r["steps_per_s"] \
+            if r["steps_per_s"] else None
     meta = {"machine": platform.processor() or platform.machine(), "python":
             platform.python_version(), "date": time.strftime("%Y-%m-%d"), "ranks": 1}
     (args.out / "bench.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
     lines = ["| case | hexes | segments | steps/s (median) | Newton its/step | × bare matrix |",
              "|---|---|---|---|---|---|"]
     for r in rows:
+        if r["steps_per_s"] is None:
+            lines.append(f"| {r['case']} | — | — | failed: {r['failed'][:70]}… | — | — |")
+            continue
         lines.append(f"| {r['case']} | {r['n_cells']} | {r['n_segments']} | "
                      f"{r['steps_per_s']:.0f} | {r['newton_per_step']:.2f} | "
                      f"{r['cost_vs_bare_matrix']:.1f} |")
@@ -99,6 +107,8 @@ def main():
               "assembled):", "", "| case | " + " | ".join(models) + " |",
               "|---|" + "---|" * len(models)]
     for r in rows:
+        if r["steps_per_s"] is None:
+            continue
         c = r["cost_ms_per_step"]
         lines.append(f"| {r['case']} | " + " | ".join(
             f"{c[m]:.2f}" if m in c else "—" for m in models) + " |")
