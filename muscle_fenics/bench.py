@@ -7,8 +7,9 @@ schemes (``linearized`` / ``newton``), time steps and segments per fiber, and th
 reference once; each case runs in its own process (so that its peak memory is its own), is
 repeated, and reports
 
-- ``steps_per_s``: the median over the repeats of steps / stepping wall time (set-up and form
-  compilation excluded), one core (cases slower than 200 ms per step run once);
+- ``steps_per_s``: the median over the repeats of steps / stepping wall time (set-up, form
+  compilation and the loading of the compiled kernels excluded), one core (cases slower than
+  200 ms per step run once);
 - ``cost_ms_per_step``: what each assembled model costs per step, from the stepper's clocks
   (:attr:`muscle_fenics.stepper.Stepper.cost`; ``solver``: SNES and the linear solves);
 - ``peak_rss_mb``: the process's peak resident memory;
@@ -71,6 +72,7 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     scene = load_scene(path, overrides)
     t0 = time.perf_counter()
     sim = build(scene, comm)
+    sim.stepper.warm_up()  # numba's kernels load (or compile) here, not in the first step
     setup = time.perf_counter() - t0
     n = round(scene.solver.t_end / scene.solver.dt)
     times, forces = [], []

@@ -279,6 +279,15 @@ class Stepper:
                          float(self.dt.value) if dynamic else None, self.t_new, self._version,
                          self.v_n.x.array if dynamic else None)
 
+    def warm_up(self) -> None:
+        """Evaluate the residual and the Jacobian once at the current state (nothing moves),
+        so that the compiled kernels are loaded or compiled before a timed run, then clear
+        the clocks."""
+        self._F(self.snes, self.x, self.b)
+        self._J(self.snes, self.x, self.A, self.A)
+        self._residual_norms.clear()
+        self.cost.clear()
+
     def cost_per_step(self, n_steps: int) -> dict[str, float]:
         """:attr:`cost` in ms per step over ``n_steps`` (set-up excluded), the slowest rank's,
         largest first (collective)."""
