@@ -127,9 +127,8 @@ def sweep(quick: bool) -> list[tuple[str, list[str]]]:
              for c in grids for s in ("linearized", "newton")]
     if not quick:
         cases += [("18 cells, linearized, no fv", ["grid.cells=18", "solver.scheme=linearized",
-                                                   "fibers.force_velocity=none"])]
-    if not quick:
-        cases += [("18 cells, linearized, dt 2 ms", ["grid.cells=18", "solver.scheme=linearized",
+                                                   "fibers.force_velocity=none"]),
+                  ("18 cells, linearized, dt 2 ms", ["grid.cells=18", "solver.scheme=linearized",
                                                     "solver.dt=0.002"]),
                   ("18 cells, linearized, 10 segments", ["grid.cells=18",
                                                          "solver.scheme=linearized",

@@ -26,6 +26,7 @@ import numpy as np
 from muscle_fenics.architecture import FiberSet
 from muscle_fenics.hill import ForceVelocity, HillLaw
 from muscle_fenics.lines import EmbeddedLines
+from muscle_fenics.segments import stretches_and_rates
 from muscle_fenics.state import StepState
 
 
@@ -65,14 +66,15 @@ class Fibers(_LineModel):
         self.law = law
         self.activation = activation
         self.F0 = max_isometric_force
+        rate_dependent = law.force_velocity != ForceVelocity.NONE
         self.lines = EmbeddedLines(V, fibers.points, fibers.segments, what="fiber points",
-                                   rate_dependent=law.force_velocity != ForceVelocity.NONE)
+                                   rate_dependent=rate_dependent)
         if rest_stretch <= 0:
             raise ValueError(f"fibers.rest_stretch = {rest_stretch}: must be > 0")
         self.lines.rest_length = self.lines.rest_length / rest_stretch  # Lc0 = L_initial / λ_rest
         self.fmax = max_isometric_force / fibers.n_fibers
         self.last_tension = np.zeros(len(fibers.segments))
-        self.linearize_rates = linearize_rates and law.force_velocity != ForceVelocity.NONE
+        self.linearize_rates = linearize_rates and rate_dependent
         self._rates_n = None
 
     def tension(self, state: StepState):
@@ -96,14 +98,10 @@ class Fibers(_LineModel):
         key = (state.t, state.dt)
         if self._rates_n is None or self._rates_n[0] != key:
             lines = self.lines
-            x_n = lines.previous_positions(state)
-            v_n = lines.positions(state.v_n) - lines.points
-            seg = lines.segments
-            d = x_n[seg[:, 1]] - x_n[seg[:, 0]]
-            L_n = np.linalg.norm(d, axis=1)
-            rate_n = np.einsum("sk,sk->s", d / L_n[:, None],
-                               v_n[seg[:, 1]] - v_n[seg[:, 0]]) / lines.rest_length
-            _, _, D_n = self.law.force(a, L_n / lines.rest_length, rate_n, self.fmax)
+            lam_n, rate_n = stretches_and_rates(
+                lines.previous_positions(state), lines.positions(state.v_n) - lines.points,
+                lines.segments, lines.rest_length)
+            _, _, D_n = self.law.force(a, lam_n, rate_n, self.fmax)
             self._rates_n = (key, (rate_n, D_n))
         return self._rates_n[1]
 

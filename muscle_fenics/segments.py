@@ -78,6 +78,16 @@ def _tangents(L, e, dv, T, T_lam, T_rate, L0, inv_dt):
     return K
 
 
+def stretches_and_rates(x, v, seg, L0) -> tuple[np.ndarray, np.ndarray]:
+    """(λ, λ̇) of the segments ``seg`` at point positions ``x`` moving with velocities ``v``
+    (the kinematics above with Δx_n = Δx − Δv and Δt = 1)."""
+    _, _, lam, rate, _ = _kinematics(np.ascontiguousarray(x, dtype=np.float64),
+                                     np.ascontiguousarray(x - v, dtype=np.float64),
+                                     np.ascontiguousarray(seg, dtype=np.int64),
+                                     np.ascontiguousarray(L0, dtype=np.float64), 1.0)
+    return lam, rate
+
+
 def line_forces(x, xn, seg, L0, dt, tension: TensionLaw, with_tangent=True):
     """Tensions T (s,), directions ê (s, 3) and tangents K = ∂r_q/∂x_q (s, 3, 3) (or None) of
     the segments ``seg`` (s, 2) = (p, q) joining points at ``x`` (previous step: ``xn``)."""

@@ -346,7 +346,7 @@ def build(scene: Scene, comm=None) -> Simulation:
     boundary = Boundary(scene, V, u)
     energy = matrix.energy(u)
     models = ["matrix"]
-    notes: list[str] = []
+    build_warnings: list[str] = []
     activation = make_activation(scene)
     vector_terms = []
     fibers, plan = None, None
@@ -368,7 +368,7 @@ def build(scene: Scene, comm=None) -> Simulation:
                         linearize_rates=scene.solver.scheme == Scheme.LINEARIZED)
         vector_terms.append(fibers)
         models.append("fibers")
-        notes.extend(thin_support_warnings(grid, fibers.lines.emb, "fiber points"))
+        build_warnings.extend(thin_support_warnings(grid, fibers.lines.emb, "fiber points"))
     supports, membrane = embedded_supports(scene, V, surface, morph, models)
     vector_terms += supports
     loads = []
@@ -385,7 +385,7 @@ def build(scene: Scene, comm=None) -> Simulation:
     )
     sim = finish_simulation(scene, surface, grid, u, boundary, physics, models, t0,
                             activation, fibers, plan, membrane)
-    sim.warnings.extend(notes)
+    sim.warnings.extend(build_warnings)
     return sim
 
 

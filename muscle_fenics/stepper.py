@@ -201,7 +201,6 @@ class Stepper:
         self.total_ksp = 0
         self._residual_norms: list[float] = []
         self._diagonal_vec = None
-        self._forms = physics.forms_name
         self.cost: dict[str, float] = {}
         """Wall time (s) spent per model since construction: ``matrix`` (the UFL forms:
         matrix energy, loads, damping, BC lifting), each vector term by its ``name``,
@@ -313,7 +312,7 @@ class Stepper:
         with b.localForm() as bl:
             bl.set(0.0)
         self.R.assemble_vector(b)
-        t = self._clock(self._forms, t)
+        t = self._clock(self.physics.forms_name, t)
         terms = self.physics.vector_terms + self.physics.loads
         if terms:
             state = self._step_state()
@@ -324,13 +323,13 @@ class Stepper:
         if self._bcs_violated(x):
             self.Jf.apply_lifting(b, self.physics.bcs, x, -1.0)
         b.ghostUpdate(addv=mp.ADD, mode=mp.REVERSE)
-        t = self._clock(self._forms, t)
+        t = self._clock(self.physics.forms_name, t)
         if self.mass is not None:
             self._add_lumped_inertia(b)
             t = self._clock("inertia", t)
         dolfinx.fem.petsc.set_bc(b, self.physics.bcs, x, -1.0)
         self._residual_norms.append(b.norm())
-        self._clock(self._forms, t)
+        self._clock(self.physics.forms_name, t)
 
     def _bcs_violated(self, x) -> bool:
         """Whether x differs from the prescribed values on some Dirichlet dof (only then does
@@ -374,16 +373,17 @@ class Stepper:
         self._set_state(x)
         A.zeroEntries()
         self.Jf.assemble_matrix(A, self.physics.bcs)
-        t = self._clock(self._forms, t)
+        t = self._clock(self.physics.forms_name, t)
         if self.jacobian_terms:
             state = self._step_state()
             for term in self.jacobian_terms:
                 term.add_jacobian(A, state)
                 t = self._clock(term.name, t)
         A.assemble()
+        t = self._clock(self.physics.forms_name, t)
         A.setDiagonal(self._diagonal(), addv=mp.ADD)
         A.assemble()
-        self._clock("inertia" if self.mass is not None else self._forms, t)
+        self._clock("inertia" if self.mass is not None else self.physics.forms_name, t)
 
     # -------------------------------------------------------------- stepping
     def internal_force(self) -> np.ndarray:
@@ -395,7 +395,7 @@ class Stepper:
         with f.localForm() as fl:
             fl.set(0.0)
         self.f_int_form.assemble_vector(f)
-        t = self._clock(self._forms, t)
+        t = self._clock(self.physics.forms_name, t)
         if self.physics.vector_terms:
             state = self._step_state()
             with f.localForm() as fl:
