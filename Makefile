@@ -40,7 +40,7 @@ $(STAMP): pyproject.toml Makefile
 	@touch $(STAMP)
 
 demo: setup
-	@$(VENV)/bin/muscle-fenics run demos/scenes/parallel.toml --out $(DEMO_OUT)
+	@$(VENV)/bin/muscle-fenics run demos/scenes/parallel.toml --out $(DEMO_OUT) --overwrite
 	@echo "== demo results: $(DEMO_OUT)/forces.csv, summary.json, fields.xdmf, fibers.xdmf"
 
 lint: setup

@@ -24,6 +24,12 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE", help="override a scene key (TOML value)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace the outputs of an earlier run in --out (refused otherwise)")
+    run.add_argument("--resume", action="store_true",
+                     help="continue the run in --out from its last checkpoint (written every "
+                          "output.checkpoint_every steps and when interrupted); same scene, "
+                          "same number of ranks")
     run.add_argument("--realtime", action="store_true",
                      help="pace the steps to the wall clock (simulated time = wall time); an "
                           "[activation.emg] record is consumed sample by sample through the "
@@ -74,15 +80,25 @@ def _fail(message: str) -> int:
     return 2
 
 
-def _output_folder_problem(text: str) -> str | None:
+def _output_folder_problem(text: str, overwrite: bool = True, resume: bool = False
+                           ) -> str | None:
     """Why ``--out`` cannot be the output folder (None: it can; it is created), decided on
-    rank 0 and shared, so that no rank fails alone before a collective."""
+    rank 0 and shared, so that no rank fails alone before a collective. A folder holding an
+    earlier run's outputs is refused unless ``overwrite`` or ``resume``."""
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
     why = None
     out = Path(text)
-    if comm.rank == 0:
+    if comm.rank == 0 and out.is_dir() and not (overwrite or resume):
+        from muscle_fenics.simulation import run_outputs
+
+        found = run_outputs(out)
+        if found:
+            why = (f"--out {out} holds the outputs of an earlier run ({', '.join(found[:3])}"
+                   f"{', ...' if len(found) > 3 else ''}): give --overwrite to replace them, "
+                   "--resume to continue it, or another folder")
+    if comm.rank == 0 and why is None:
         if not text.strip():
             why = "--out is empty: name an output folder"
         elif out.exists() and not out.is_dir():
@@ -133,7 +149,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scene = load_scene(args.scene, args.overrides)
         if args.command in ("run", "register"):  # after the scene: a bad one leaves no folder
-            why = _output_folder_problem(args.out)
+            run = args.command == "run"
+            if run and args.resume and args.overwrite:
+                return _fail("--resume and --overwrite exclude each other")
+            why = _output_folder_problem(args.out, not run or args.overwrite,
+                                         run and args.resume)
             if why:
                 return _fail(why)
             args.out = Path(args.out)
@@ -219,8 +239,13 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"{args.scene}: {exc}")
     except (SurfaceError, EmbeddingError) as exc:
         return _fail(f"{args.scene}: {exc}")
-    summary = sim.run(args.out, progress=not args.quiet, feed=feed,
-                      realtime=args.realtime)
+    from muscle_fenics.checkpoint import CheckpointError
+
+    try:
+        summary = sim.run(args.out, progress=not args.quiet, feed=feed,
+                          realtime=args.realtime, resume=args.resume)
+    except CheckpointError as exc:
+        return _fail(str(exc))
     if sim.comm.rank == 0 and not args.quiet:
         print(f"{summary['status']}: {summary['n_steps']} steps in {summary['wall_s']:.2f} s "
               f"({summary['steps_per_s']:.1f} steps/s), tendon force peak "

@@ -10,6 +10,7 @@ activation file, degenerate sheets) are reported here as :class:`SceneError`, na
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,6 +63,9 @@ class Plan:
     fields_every: int
     source: str | None = None
     """The scene file (for the summary)."""
+    checkpoint_every: int = 0
+    digest: str = ""
+    """sha256 of the translated scene: a resumed run must be the same run."""
 
 
 def make_surface(scene: Scene) -> Surface:
@@ -402,7 +406,15 @@ def plan(scene: Scene) -> Plan:
     return Plan(describe_muscle(scene), scene.model.kind, grid_options(scene),
                 ReferenceOptions(r.cell_size, r.degree, r.mesh), solver_options(scene),
                 scene.solver.dt, scene.solver.t_end, scene.output.fields_every,
-                str(scene.path) if scene.path else None)
+                str(scene.path) if scene.path else None, scene.output.checkpoint_every,
+                scene_digest(scene))
+
+
+def scene_digest(scene: Scene) -> str:
+    """sha256 of the scene without its [output] section (what is written may change between
+    a run and its resumption; what is computed may not)."""
+    same = dataclasses.replace(scene, output=type(scene.output)())
+    return hashlib.sha256(repr(same).encode()).hexdigest()
 
 
 

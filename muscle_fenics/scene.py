@@ -435,6 +435,9 @@ class OutputSection:
     fields_every: int = _key(
         1, "write fields.xdmf every this many steps (0: only the initial state)", _non_negative
     )
+    checkpoint_every: int = _key(
+        0, "write a checkpoint every this many steps, for `run --resume` (0: only when "
+        "interrupted)", _non_negative)
 
 
 def _stiffness_pair(v):

@@ -23,7 +23,7 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 
-from muscle_fenics import ghost
+from muscle_fenics import checkpoint, ghost
 from muscle_fenics.aponeurosis import Membrane
 from muscle_fenics.boundary import Boundary, LoadRegionError
 from muscle_fenics.describe import Plan, plan
@@ -70,34 +70,54 @@ class Simulation:
         return self.boundary.end_forces(self.stepper.internal_force() if f is None else f,
                                         self.u.x.array)
 
-    def run(self, out: Path, progress: bool = True, feed=None, realtime: bool = False) -> dict:
+    def run(self, out: Path, progress: bool = True, feed=None, realtime: bool = False,
+            resume: bool = False) -> dict:
         """Step from 0 to t_end, writing outputs as it goes; returns the summary. ``feed``:
         t -> activation consumed before each step (muscle_fenics/live.py); ``realtime``:
-        steps paced to the wall clock, lags reported."""
+        steps paced to the wall clock, lags reported. ``resume``: continue the run in ``out``
+        from its last checkpoint (muscle_fenics/checkpoint.py); otherwise this run's own
+        output files are removed from ``out`` first (the command line refuses a folder
+        holding another run unless told to overwrite it)."""
         comm = self.comm
         out = Path(out)
-        if comm.rank == 0:
-            out.mkdir(parents=True, exist_ok=True)
-            for name in OUTPUT_FILES:  # a rerun into an old folder never mixes two runs
-                (out / name).unlink(missing_ok=True)
-        comm.barrier()
         p = self.plan
         n_target = max(1, round(p.t_end / p.dt))
         times = np.linspace(0.0, p.t_end, n_target + 1)
-        forces = ForcesWriter(out / "forces.csv", comm)
-        fields = FieldsWriter(out / "fields.xdmf", self.disc.cells, self.u)
+        progress_at = None
+        if resume:
+            if feed is not None or realtime:
+                raise checkpoint.CheckpointError("--resume: a live feed (--realtime, --stream) "
+                                                 "cannot be resumed")
+            progress_at, arrays = checkpoint.load(out, comm, p.digest)
+            self.stepper.restore(arrays)
+        else:
+            if comm.rank == 0:
+                out.mkdir(parents=True, exist_ok=True)
+                clear_outputs(out)
+            comm.barrier()
+        until = None if progress_at is None else progress_at.t
+        forces = ForcesWriter(out / "forces.csv", comm,
+                              None if progress_at is None else progress_at.rows)
+        fields = FieldsWriter(out / "fields.xdmf", self.disc.cells, self.u, until)
         embedded_out = []
         if self.fibers:
             fib = self.fibers
             embedded_out.append(EmbeddedWriter(out / "fibers.xdmf", fib.lines, "line",
-                                               "tension_N", lambda: fib.last_tension, comm))
+                                               "tension_N", lambda: fib.last_tension, comm,
+                                               until))
         if self.membrane:
             mem = self.membrane
             embedded_out.append(EmbeddedWriter(out / "membrane.xdmf", mem.elements, "triangle",
-                                               "strain_energy_J", mem.last_energy, comm))
-        summary = self._summary_base()
-        peak, final, n_steps, status, message = 0.0, 0.0, 0, "ok", ""
-        bar = _progress(n_target, progress and comm.rank == 0 and not realtime)
+                                               "strain_energy_J", mem.last_energy, comm,
+                                               until))
+        summary = self._summary_base(n_target)
+        k_start, peak, final, n_steps = 0, 0.0, 0.0, 0
+        if progress_at is not None:
+            k_start, peak, final = progress_at.steps, progress_at.peak_N, progress_at.final_N
+            n_steps = progress_at.rows
+            summary["resumed_at_s"] = progress_at.t
+        status, message = "ok", ""
+        bar = _progress(n_target - k_start, progress and comm.rank == 0 and not realtime)
         activation = self.muscle.activation
         t_start = time.perf_counter()
         pacer = None
@@ -107,16 +127,26 @@ class Simulation:
             self.stepper.warm_up()  # the compiled kernels load before the clock starts
             pacer = Pacer()
         stop = _Interrupts()
+        k = k_start
+
+        def save_checkpoint(steps: int) -> None:
+            checkpoint.save(out, comm, checkpoint.Progress(
+                steps, float(times[steps]), n_steps, peak, final, comm.size, p.digest),
+                self.stepper.snapshot())
+
         try:
-            fields.write(0.0)
-            for w in embedded_out:
-                w.write(0.0, self.u.x.array)
-            for k in range(n_target):
+            if progress_at is None:
+                fields.write(0.0)
+                for w in embedded_out:
+                    w.write(0.0, self.u.x.array)
+            for k in range(k_start, n_target):
                 signal_name = stop.agreed(comm)
                 if signal_name:
                     status = "interrupted"
+                    save_checkpoint(k)
                     message = (f"interrupted by {signal_name} at t = {float(times[k]):.6g} s "
-                               f"after {n_steps} steps; every output is complete to there")
+                               f"after {n_steps} steps; every output is complete to there "
+                               f"and the run can be continued with --resume")
                     break
                 t1 = float(times[k + 1])
                 if pacer is not None:
@@ -141,11 +171,16 @@ class Simulation:
                     n_steps += 1
                 every = p.fields_every
                 if every and ((k + 1) % every == 0 or k + 1 == n_target):
-                    fields.write(float(times[k + 1]))
+                    fields.write(t1)
                     for w in embedded_out:
-                        w.write(float(times[k + 1]), self.u.x.array)
+                        w.write(t1, self.u.x.array)
                 if bar:
                     bar.update(1)
+                if p.checkpoint_every and (k + 1) % p.checkpoint_every == 0 \
+                        and k + 1 < n_target:
+                    save_checkpoint(k + 1)
+            else:
+                k = n_target
         except StepFailure as exc:
             status, message = "failed", str(exc)
         except Exception as exc:  # the run must end with a summary whatever went wrong
@@ -161,14 +196,16 @@ class Simulation:
             fields.close()
             for w in embedded_out:
                 w.close()
+            done = n_steps - (progress_at.rows if progress_at else 0)
             summary.update(
-                n_steps=n_steps, wall_s=wall, steps_per_s=n_steps / wall if wall > 0 else 0.0,
+                n_steps=n_steps, t_reached_s=float(times[min(k, n_target)]), wall_s=wall,
+                steps_per_s=done / wall if wall > 0 else 0.0,
                 newton_iterations=self.stepper.total_newton,
                 newton_fallbacks=self.stepper.total_fallbacks,
                 quasistatic_substeps=self.stepper.total_substeps,
                 ksp_iterations=self.stepper.total_ksp,
                 final_tendon_force_N=final, peak_tendon_force_N=peak,
-                cost_ms_per_step=self.stepper.cost_per_step(n_steps),
+                cost_ms_per_step=self.stepper.cost_per_step(done),
                 status=status, message=message or "completed",
             )
             if pacer is not None:
@@ -177,7 +214,7 @@ class Simulation:
             write_summary(out / "summary.json", summary, comm)
         return summary
 
-    def _summary_base(self) -> dict:
+    def _summary_base(self, n_target: int) -> dict:
         p, s = self.plan, self.disc.summary
         return {
             "scene": p.source,
@@ -187,7 +224,8 @@ class Simulation:
             "n_ranks": self.comm.size,
             "models": self.models,
             "scheme": p.solver.scheme.value,
-            "dt_s": p.dt,
+            "dt_s": p.t_end / n_target,
+            "requested_dt_s": p.dt,
             "t_end_s": p.t_end,
             "preconditioner": self.stepper.options.pc_type,
             "displacement_degree": self.disc.V.ufl_element().degree(),
@@ -394,9 +432,25 @@ def _continuum_fibers(disc: Discretisation, fm: FiberModel, u, a_t):
     return term
 
 
-OUTPUT_FILES = ("forces.csv", "forces.sto", "summary.json", "fields.xdmf", "fields.h5",
-                "fibers.xdmf", "fibers.h5", "membrane.xdmf", "membrane.h5")
-"""What a run writes; removed from the folder before it starts."""
+OUTPUT_FILES = ("forces.csv", "forces.sto", "summary.json", "fields.xdmf", "fields.bin",
+                "fibers.xdmf", "fibers.bin", "membrane.xdmf", "membrane.bin")
+"""What a run writes (and the checkpoint folder); removed from the folder before it starts."""
+
+
+def run_outputs(out: Path) -> list[str]:
+    """The names of a run's outputs present in ``out``."""
+    names = [n for n in OUTPUT_FILES if (out / n).exists()]
+    return names + ([checkpoint.FOLDER] if (out / checkpoint.FOLDER).exists() else [])
+
+
+def clear_outputs(out: Path) -> None:
+    """Remove a run's own outputs (and only those) from ``out``."""
+    import shutil
+
+    for name in OUTPUT_FILES:
+        (out / name).unlink(missing_ok=True)
+        (out / (name + ".tmp")).unlink(missing_ok=True)
+    shutil.rmtree(out / checkpoint.FOLDER, ignore_errors=True)
 
 THIN_SUPPORT = 1e-3
 """Cell volume fraction below which embedded points are reported as nearly unsupported."""

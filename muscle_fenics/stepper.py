@@ -304,6 +304,46 @@ class Stepper:
         self._residual_norms.clear()
         self.cost.clear()
 
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The state the next step needs, as local arrays (ghosts included; for a checkpoint,
+        muscle_fenics/checkpoint.py): u, u_n, v_n, the accepted internal force, the
+        continuation's last loads, fraction and secant, the iteration totals."""
+        empty = np.zeros(0)
+        last = self._last_step
+        loads = self._equilibrium_loads
+        f = self.accepted_internal_force
+        return {
+            "u": self.physics.u.x.array.copy(), "u_n": self.u_n.x.array.copy(),
+            "v_n": self.v_n.x.array.copy(),
+            "internal_force": empty if f is None else np.asarray(f),
+            "equilibrium_loads": empty if loads is None else np.asarray(loads),
+            "fraction": np.array([self._fraction]),
+            "last_du": empty if last is None else last[0],
+            "last_dL": empty if last is None else np.asarray(last[1]),
+            "totals": np.array([self.total_newton, self.total_ksp, self.total_fallbacks,
+                                self.total_substeps, self._version], dtype=np.int64),
+        }
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        """Back to a :meth:`snapshot` (same partition)."""
+        u = self.physics.u
+        for name, f in (("u", u), ("u_n", self.u_n), ("v_n", self.v_n)):
+            if arrays[name].shape != f.x.array.shape:
+                raise ValueError(f"checkpoint array {name} has {arrays[name].shape[0]} "
+                                 f"entries, this rank {f.x.array.shape[0]}")
+            f.x.array[:] = arrays[name]
+        f_int = arrays["internal_force"]
+        self.accepted_internal_force = f_int.copy() if f_int.size else None
+        loads = arrays["equilibrium_loads"]
+        self._equilibrium_loads = loads.copy() if loads.size else None
+        self._fraction = float(arrays["fraction"][0])
+        du = arrays["last_du"]
+        self._last_step = (du.copy(), arrays["last_dL"].copy()) if du.size else None
+        (self.total_newton, self.total_ksp, self.total_fallbacks, self.total_substeps,
+         version) = (int(v) for v in arrays["totals"])
+        self._version = version + 1  # no cache of this process matches
+        self.physics.u.vector.copy(self.x)
+
     def cost_per_step(self, n_steps: int) -> dict[str, float]:
         """:attr:`cost` in ms per step over ``n_steps`` (set-up excluded), the slowest rank's,
         largest first (collective)."""

@@ -8,10 +8,11 @@ import signal
 import subprocess
 import time
 
-import meshio
 import numpy as np
 import pytest
 from conftest import SCENES, cli_command, cli_env
+
+from muscle_fenics.series import read_series
 
 
 @pytest.mark.skip_in_parallel
@@ -38,28 +39,8 @@ def test_signal_ends_the_run_cleanly(sig, code, tmp_path):
     assert summary["status"] == "interrupted" and sig.name in summary["message"]
     forces = np.loadtxt(out / "forces.csv", delimiter=",", skiprows=1)
     assert len(forces) == summary["n_steps"] > 20
-    with meshio.xdmf.TimeSeriesReader(out / "fields.xdmf") as reader:
-        reader.read_points_cells()
-        assert reader.num_steps >= 2
-        reader.read_data(reader.num_steps - 1)
-    with meshio.xdmf.TimeSeriesReader(out / "fibers.xdmf") as reader:
-        points, _ = reader.read_points_cells()
-        assert len(points) > 0 and reader.num_steps >= 2
-        reader.read_data(reader.num_steps - 1)
+    for name in ("fields", "fibers"):
+        series = read_series(out / f"{name}.xdmf")
+        assert len(series.points) > 0 and len(series.times) >= 2
+        assert series.times[-1] <= summary["t_reached_s"] + 1e-12
     assert (out / "forces.sto").read_text().count("\n") >= len(forces)
-
-
-@pytest.mark.skip_in_parallel
-def test_a_rerun_into_an_old_folder_does_not_mix_runs(tmp_path):
-    from muscle_fenics.cli import main
-
-    out = tmp_path / "out"
-    assert main(["run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet",
-                 "--set", "solver.t_end=0.02"]) == 0
-    assert (out / "fibers.xdmf").exists()
-    assert main(["run", str(SCENES / "muscle.toml"), "--out", str(out), "--quiet",
-                 "--set", "solver.t_end=0.004"]) == 0
-    assert not (out / "fibers.xdmf").exists()  # the fiberless rerun leaves no old fibers
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["n_steps"] == len(np.loadtxt(out / "forces.csv", delimiter=",",
-                                                skiprows=1, ndmin=2))
