@@ -201,7 +201,7 @@ def read_index(path: Path) -> Index:
     per_step = per_step[1:]
     steps = [Step(float(g.find("Time").get("Value")),
                   tuple(a for a in s if a[0] not in static_names))
-             for g, s in zip(grids, per_step)]
+             for g, s in zip(grids, per_step, strict=True)]
     return Index(cell_type, geometry, topology, static, steps)
 
 

@@ -127,7 +127,7 @@ def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(
     for name in ("fields", "fibers", "membrane"):
         a, b = read_series(full / f"{name}.xdmf"), read_series(out / f"{name}.xdmf")
         assert np.allclose(a.times, b.times)
-        for p, q in zip(a.point_data, b.point_data):
+        for p, q in zip(a.point_data, b.point_data, strict=True):
             assert np.max(np.abs(p["displacement"] - q["displacement"])) <= 1e-12
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["n_steps"] == len(reference)
