@@ -46,6 +46,10 @@ def _parser() -> argparse.ArgumentParser:
                           "0: the whole t_end (default 0.2)")
     check = sub.add_parser("check", help="validate a scene and print its grid")
     check.add_argument("scene", type=Path)
+    for cmd in (run, check):
+        cmd.add_argument("--max-memory", default=None, metavar="SIZE",
+                         help="memory the run may use, all ranks together (e.g. 16G; "
+                              "default: what the machine has available)")
     check.add_argument("--set", dest="overrides", action="append", default=[],
                        metavar="KEY=VALUE")
     reg = sub.add_parser("register", help="register the scene's muscle onto a target surface "
@@ -142,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         run_bench(args.out, args.arch, args.quick, args.repeats, args.t_end)
         print(f"wrote {args.out}/bench.json, bench.md, pareto.png")
         return 0
+    from muscle_fenics.discretisation import DiscretisationError
     from muscle_fenics.embedding import EmbeddingError
     from muscle_fenics.scene import SceneError, load_scene
     from muscle_fenics.surface import SurfaceError
@@ -157,11 +162,27 @@ def main(argv: list[str] | None = None) -> int:
             if why:
                 return _fail(why)
             args.out = Path(args.out)
+        from muscle_fenics.describe import plan
+
+        p = plan(scene) if args.command in ("run", "check") else None
+        if p is not None:
+            from mpi4py import MPI
+
+            from muscle_fenics import budget
+
+            try:
+                limit = (budget.parse_size(args.max_memory) if args.max_memory
+                         else budget.available_memory())
+            except ValueError as exc:
+                return _fail(str(exc))
+            cost = budget.estimate(p, MPI.COMM_WORLD.size)
+            try:
+                budget.check_budget(cost, limit)
+            except budget.BudgetError as exc:
+                return _fail(f"{args.scene}: {exc}")
         if args.command == "check":
-            from muscle_fenics.describe import plan
             from muscle_fenics.discretisation import raster_of
 
-            p = plan(scene)
             muscle = p.muscle
             raster = raster_of(muscle, p.grid)
             print(f"{args.scene}: ok; {raster.n_cells} hexes of {raster.spacing[0]:.4g} m, "
@@ -172,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{fm.architecture.value} fibers: {fm.n_fibers} × "
                       f"{fm.fibers.segments_per_fiber} segments, F0 = {fm.F0:.4g} N, "
                       f"insertion area {fm.insertion_area * 1e4:.4g} cm²")
+            print(f"cost: {cost.describe()}")
             return 0
         if args.command == "register":
             from mpi4py import MPI
@@ -220,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
             if MPI.COMM_WORLD.rank == 0:
                 print(f"auto-resolution: {why}", flush=True)
             scene = load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}"])
+            p = plan(scene)
         from muscle_fenics.simulation import build
 
         feed = None
@@ -231,13 +254,13 @@ def main(argv: list[str] | None = None) -> int:
                              "chain's parameters and the MVC)")
             if scene.activation.emg is not None:
                 feed = emg_feed(scene, sys.stdin if args.stream else None)
-        sim = build(scene)
+        sim = build(scene, plan=p)
         if sim.muscle.activation.stream_only and feed is None:
             return _fail(f"{args.scene}: activation.emg.file = '': give the EMG record, or "
                          "run with --stream")
     except SceneError as exc:
         return _fail(f"{args.scene}: {exc}")
-    except (SurfaceError, EmbeddingError) as exc:
+    except (SurfaceError, EmbeddingError, DiscretisationError) as exc:
         return _fail(f"{args.scene}: {exc}")
     from muscle_fenics.checkpoint import CheckpointError
 

@@ -46,7 +46,13 @@ from muscle_fenics.options import (
     SolverOptions,
 )
 from muscle_fenics.scene import GeometryKind, Scene, SceneError, Tissue
-from muscle_fenics.surface import Surface, SurfaceError, load_surface, read_mesh_file
+from muscle_fenics.surface import (
+    Surface,
+    SurfaceError,
+    SurfaceSpanError,
+    load_surface,
+    read_mesh_file,
+)
 
 
 @dataclass(frozen=True)
@@ -68,8 +74,37 @@ class Plan:
     """sha256 of the translated scene: a resumed run must be the same run."""
 
 
+SPAN = (1e-3, 10.0)
+"""Plausible largest extent of a muscle, m: a surface outside it has the wrong unit
+(``geometry.scale``) or is not a muscle."""
+
+
 def make_surface(scene: Scene) -> Surface:
-    """The closed muscle surface the scene describes (m)."""
+    """The closed muscle surface the scene describes (m), checked to be finite and of a
+    muscle's size (:data:`SPAN`)."""
+    g = scene.geometry
+    try:
+        surface = _make_surface(scene)
+        lo, hi = surface.bounds
+        span = float(np.max(hi - lo)) if np.all(np.isfinite([lo, hi])) else float("nan")
+    except SurfaceSpanError as exc:
+        span = exc.span
+    if not SPAN[0] <= span <= SPAN[1]:
+        key, value = {GeometryKind.BOX: ("geometry.size", list(g.size)),
+                      GeometryKind.MUSCLE: ("geometry.length", g.length)}.get(
+                          g.kind, ("geometry.scale", g.scale))
+        raise SceneError(key, value, f"the muscle surface spans {span:.3g} m; a muscle spans "
+                         f"{SPAN[0]:g} to {SPAN[1]:g} m (is the unit right? geometry.scale "
+                         "converts a surface file's unit to m)")
+    length = float(hi[0] - lo[0])
+    if g.kind != GeometryKind.BOX and not g.tendon_files and 2 * g.tendon_length >= length:
+        raise SceneError("geometry.tendon_length", g.tendon_length,
+                         f"two tendons of this length do not fit the muscle's {length:.4g} m "
+                         "along x (0: all belly)")
+    return surface
+
+
+def _make_surface(scene: Scene) -> Surface:
     g = scene.geometry
     if g.kind == GeometryKind.BOX:
         from muscle_fenics.meshes.box import box_surface
@@ -83,7 +118,7 @@ def make_surface(scene: Scene) -> Surface:
                 g.length, g.belly_radius, g.tendon_radius, g.tendon_length, g.n_axial, g.n_around
             )
         )
-    return load_surface(scene.surface_file, g.scale)
+    return load_surface(scene.surface_file, g.scale, SPAN)
 
 
 def tissue_classifier(scene: Scene, surface: Surface):
@@ -103,11 +138,18 @@ def tissue_classifier(scene: Scene, surface: Surface):
     return tendon_classifier(surface, g.tendon_length)
 
 
+END_INSET = 1e-3
+"""Fraction of the muscle's length by which all-belly fibers stop short of the end caps."""
+
+
 def make_morph(scene: Scene, surface: Surface) -> arch.Morph:
-    """The template → belly morph: x between the tendons, cross-sections of radius r(x)."""
+    """The template → belly morph: x between the tendons, cross-sections of radius r(x). With
+    no tendon (``geometry.tendon_length = 0``) the fibers end at the end caps, inset by
+    :data:`END_INSET` of the length so that their end points lie inside the surface."""
     g = scene.geometry
     lo, hi = surface.bounds
-    x_a, x_b = lo[0] + g.tendon_length, hi[0] - g.tendon_length
+    inset = max(g.tendon_length, END_INSET * (hi[0] - lo[0]))
+    x_a, x_b = lo[0] + inset, hi[0] - inset
     if g.kind == GeometryKind.MUSCLE:
         from muscle_fenics.meshes.cylinder import radius_profile
 
@@ -360,6 +402,10 @@ def describe_muscle(scene: Scene) -> Muscle:
             lines = read_polylines(scene, "tendon_springs.file", ts.file, ts.segments)
             springs = SpringModel(lines, ts.youngs_modulus, ts.cross_section)
         else:
+            if g.kind != GeometryKind.BOX and g.tendon_length <= 0:
+                raise SceneError("tendon_springs.enabled", True,
+                                 "geometry.tendon_length = 0 leaves no tendon for the springs "
+                                 "to stiffen: disable them or give tendon_springs.file")
             lines, area = tendon_springs(surface, morph, g.tendon_length, ts.n_springs,
                                          ts.segments)
             springs = SpringModel(lines, ts.youngs_modulus,

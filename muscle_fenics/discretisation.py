@@ -103,8 +103,12 @@ def raster_of(muscle: Muscle, options: GridOptions):
     if options.volumetric_points > 1 and options.volumetric_points not in rules:
         rules.append(options.volumetric_points)
     planes = muscle.tendon_planes if options.align_tendons else None
-    return rasterise(muscle.surface, options.cells, options.samples, muscle.is_tendon, planes,
-                     options.offset, tuple(rules))
+    raster = rasterise(muscle.surface, options.cells, options.samples, muscle.is_tendon,
+                       planes, options.offset, tuple(rules))
+    if raster.n_cells == 0 or not raster.material_volume > 0:
+        raise DiscretisationError("grid.cells", options.cells,
+                                  f"the lattice holds no material ({raster.n_cells} hexes)")
+    return raster
 
 
 def _embedded(muscle: Muscle, options: GridOptions, comm) -> Discretisation:

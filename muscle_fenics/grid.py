@@ -129,7 +129,10 @@ def _lattice(lo, hi, h, x_planes=None, offset=(0.0, 0.0, 0.0)
     fractions, [0, 1)), with one more cell along each shifted axis so that the box stays
     covered; with ``x_planes = (x_a, x_b)`` the x spacing is instead (x_b − x_a)/n_b
     (n_b ≈ (x_b − x_a)/h cells) and x_a, x_b are node planes, so that no hex straddles those
-    planes (the tendon–belly junctions)."""
+    planes (the tendon–belly junctions). A belly shorter than h/2 cannot be spanned by node
+    planes without cells much thinner than h: the lattice is then not aligned."""
+    if x_planes is not None and x_planes[1] - x_planes[0] < 0.5 * h:
+        x_planes = None
     extent = hi - lo
     off = np.asarray(offset, dtype=np.float64)
     n = np.maximum(1, np.ceil(extent / h - 1e-9).astype(int))

@@ -117,9 +117,8 @@ def _between(lo, hi, why=""):
 
 
 MAX_CELLS = 200_000
-"""grid.cells above this would not fit a 24 GiB machine: the 656-hex grids peak at ≈ 240 MB
-(200 MB of it the Python stack), ≈ 60 kB per hex with fibers and sheets, ≈ 12 GB at this
-bound."""
+"""The key's hard bound (≈ 700 k dofs, whose LU factor alone needs ≈ 90 GB); below it, what a
+run may use is decided from the estimate of muscle_fenics/budget.py against the machine."""
 
 
 def _cells_check(v):

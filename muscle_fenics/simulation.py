@@ -26,7 +26,8 @@ from mpi4py import MPI
 from muscle_fenics import checkpoint, ghost
 from muscle_fenics.aponeurosis import Membrane
 from muscle_fenics.boundary import Boundary, LoadRegionError
-from muscle_fenics.describe import Plan, plan
+from muscle_fenics.describe import Plan
+from muscle_fenics.describe import plan as describe_plan
 from muscle_fenics.discretisation import Discretisation, DiscretisationError, discretise
 from muscle_fenics.embedding import EmbeddingError
 from muscle_fenics.fibers import Fibers, TendonSprings
@@ -294,10 +295,11 @@ def _progress(total: int, enabled: bool):
     return tqdm(total=total, unit="step", desc="muscle-fenics", leave=False, mininterval=0.5)
 
 
-def build(scene: Scene, comm=None) -> Simulation:
-    """The simulation of ``scene``: translated once, then :func:`assemble`; what can only fail
-    once embedded is reported as a :class:`SceneError` naming the scene key."""
-    p = plan(scene)
+def build(scene: Scene, comm=None, plan: Plan | None = None) -> Simulation:
+    """The simulation of ``scene`` (its ``plan`` if already translated): translated once, then
+    :func:`assemble`; what can only fail once embedded is reported as a :class:`SceneError`
+    naming the scene key."""
+    p = plan or describe_plan(scene)
     try:
         return assemble(p, comm)
     except EmbeddingError as exc:

@@ -180,16 +180,32 @@ def read_mesh_file(path: str | Path):
                            ) from None
 
 
-def load_surface(path: str | Path, scale: float = 1.0) -> Surface:
-    """Read a closed triangle surface with meshio (STL, OBJ, VTK, PLY, ...), scaled to m."""
+class SurfaceSpanError(SurfaceError):
+    """A surface whose size (after scaling) is not that of a muscle: the unit is wrong."""
+
+    def __init__(self, span: float):
+        super().__init__(f"the surface spans {span:.3g} m after scaling")
+        self.span = span
+
+
+def load_surface(path: str | Path, scale: float = 1.0,
+                 span: tuple[float, float] | None = None) -> Surface:
+    """Read a closed triangle surface with meshio (STL, OBJ, VTK, PLY, ...), scaled to m;
+    ``span``: the plausible range of its largest extent (m), else :class:`SurfaceSpanError`."""
     path = Path(path)
     mesh = read_mesh_file(path)
     tris = [c.data for c in mesh.cells if c.type == "triangle"]
     if not tris:
         raise SurfaceError(f"surface file {path} holds no triangles")
-    vertices, triangles = _merge_duplicate_vertices(
-        np.asarray(mesh.points, dtype=np.float64)[:, :3] * scale, np.concatenate(tris)
-    )
+    raw = np.asarray(mesh.points, dtype=np.float64)[:, :3]
+    if not np.all(np.isfinite(raw)):
+        raise SurfaceError(f"surface file {path} has non-finite vertex coordinates")
+    if span is not None:
+        with np.errstate(all="ignore"):
+            extent = float(np.max(np.ptp(raw, axis=0)) * scale)
+        if not span[0] <= extent <= span[1]:
+            raise SurfaceSpanError(extent)
+    vertices, triangles = _merge_duplicate_vertices(raw * scale, np.concatenate(tris))
     return Surface(vertices, triangles)
 
 
