@@ -105,6 +105,8 @@ def estimate(plan, n_ranks: int = 1) -> Estimate:
         value = _scene_value(plan, driver)
     if STEP_BYTES * steps > max(solver, embedded):
         driver, value = "solver.dt", plan.dt
+    if BASE_BYTES * n_ranks > max(solver, embedded, STEP_BYTES * steps):
+        driver, value = "", None  # the interpreter and DOLFINx themselves
     seconds = 3e-3 + 1e-6 * dofs ** 1.5 + 1e-6 * segments
     return Estimate(int(dofs), steps, segments, memory, seconds, driver, value)
 
@@ -149,6 +151,10 @@ def parse_size(text: str) -> float:
 def check_budget(est: Estimate, limit: float) -> None:
     """Refuse an estimate above ``limit`` bytes, naming the key to reduce."""
     if est.memory_bytes > limit:
+        if not est.driver:
+            raise BudgetError("--max-memory", _gb(limit),
+                              f"the run needs ≈ {_gb(est.memory_bytes)}, of which "
+                              f"{_gb(BASE_BYTES)} per rank are Python and DOLFINx themselves")
         raise BudgetError(est.driver, est.driver_value,
                           f"the run needs ≈ {_gb(est.memory_bytes)} ({est.dofs} dofs, "
                           f"{est.segments} embedded segments/triangles, {est.steps} steps), "

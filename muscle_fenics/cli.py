@@ -86,7 +86,7 @@ def _fail(message: str) -> int:
 
 def _output_folder_problem(text: str, overwrite: bool = True, resume: bool = False
                            ) -> str | None:
-    """Why ``--out`` cannot be the output folder (None: it can; it is created), decided on
+    """Why ``--out`` cannot be the output folder (None: it can; the run creates it), decided on
     rank 0 and shared, so that no rank fails alone before a collective. A folder holding an
     earlier run's outputs is refused unless ``overwrite`` or ``resume``."""
     from mpi4py import MPI
@@ -113,14 +113,26 @@ def _output_folder_problem(text: str, overwrite: bool = True, resume: bool = Fal
                     why = f"--out {out} lies under the file {parent}"
                     break
         if why is None:
-            try:
-                out.mkdir(parents=True, exist_ok=True)
-                probe = out / ".muscle_fenics_write_test"
-                probe.write_text("")
-                probe.unlink()
-            except OSError as exc:
-                why = f"--out {out} cannot be written ({exc.strerror})"
+            why = _unwritable(out)
     return comm.bcast(why, root=0)
+
+
+def _unwritable(out: Path) -> str | None:
+    """Why ``out`` (existing or not) cannot be written, tried without leaving a trace: a
+    probe file in it, or a probe folder in its nearest existing ancestor."""
+    import tempfile
+
+    try:
+        if out.is_dir():
+            probe = out / ".muscle_fenics_write_test"
+            probe.write_text("")
+            probe.unlink()
+        else:
+            ancestor = next(p for p in (out.absolute(), *out.absolute().parents) if p.exists())
+            Path(tempfile.mkdtemp(dir=ancestor, prefix=".muscle_fenics_")).rmdir()
+    except OSError as exc:
+        return f"--out {out} cannot be written ({exc.strerror})"
+    return None
 
 
 def _quiet_compilers() -> None:
@@ -132,7 +144,40 @@ def _quiet_compilers() -> None:
     logging.getLogger().addFilter(lambda record: record.levelno >= logging.WARNING)
 
 
+class _Terminated(Exception):
+    """SIGTERM before the run's own handlers are installed."""
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command line. SIGINT or SIGTERM while the scene is read and the models are built
+    end the command with one line and exit 130 / 143 (nothing has been written yet); during
+    the run they end it at the next step boundary (muscle_fenics/simulation.py)."""
+    import signal
+    import threading
+
+    def terminated(signum, frame):
+        raise _Terminated
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, terminated)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return _stopped("SIGINT", 130)
+    except _Terminated:
+        return _stopped("SIGTERM", 143)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _stopped(name: str, code: int) -> int:
+    print(f"muscle-fenics: interrupted by {name} before the first step", file=sys.stderr)
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     _quiet_compilers()
     if args.command == "schema":

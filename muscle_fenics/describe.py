@@ -51,6 +51,7 @@ from muscle_fenics.surface import (
     SurfaceError,
     SurfaceSpanError,
     load_surface,
+    mesh_cells,
     read_mesh_file,
 )
 
@@ -89,6 +90,8 @@ def make_surface(scene: Scene) -> Surface:
         span = float(np.max(hi - lo)) if np.all(np.isfinite([lo, hi])) else float("nan")
     except SurfaceSpanError as exc:
         span = exc.span
+    except SurfaceError as exc:
+        raise SceneError("geometry.file", g.file, str(exc)) from None
     if not SPAN[0] <= span <= SPAN[1]:
         key, value = {GeometryKind.BOX: ("geometry.size", list(g.size)),
                       GeometryKind.MUSCLE: ("geometry.length", g.length)}.get(
@@ -281,16 +284,9 @@ def read_polylines(scene: Scene, key: str, name: str, segments: int) -> arch.Fib
     """Polylines from a meshio file's line cells (chained through shared points), each
     resampled to ``segments`` equal segments."""
     try:
-        data = read_mesh_file(scene.resolve(name))
-    except SurfaceError as exc:
-        raise SceneError(key, name, str(exc)) from None
-    lines = [c.data for c in data.cells if c.type == "line"]
-    if not lines:
-        raise SceneError(key, name, "has no line cells")
-    try:
-        chains = arch.chain_segments(np.asarray(data.points, dtype=np.float64)[:, :3],
-                                     np.concatenate(lines).astype(np.int64))
-    except ValueError as exc:
+        points, lines = mesh_cells(read_mesh_file(scene.resolve(name)), "line", name)
+        chains = arch.chain_segments(points, lines)
+    except (SurfaceError, ValueError) as exc:
         raise SceneError(key, name, str(exc)) from None
     return arch.polylines(np.array([arch.resample(c[None], segments)[0] for c in chains]))
 
@@ -301,14 +297,11 @@ def membrane_sheet(scene: Scene, morph: arch.Morph | None) -> TriangleMesh:
     m = scene.membrane
     if m.file is not None:
         try:
-            data = read_mesh_file(scene.resolve(m.file))
+            points, triangles = mesh_cells(read_mesh_file(scene.resolve(m.file)), "triangle",
+                                           m.file)
         except SurfaceError as exc:
             raise SceneError("membrane.file", m.file, str(exc)) from None
-        tris = [c.data for c in data.cells if c.type == "triangle"]
-        if not tris:
-            raise SceneError("membrane.file", m.file, "has no triangles")
-        return TriangleMesh(np.asarray(data.points, dtype=np.float64)[:, :3],
-                            np.concatenate(tris).astype(np.int64))
+        return TriangleMesh(points, triangles)
     sheets = arch.aponeurosis_sheets(scene.fibers.architecture, morph, *m.resolution)
     return merge([TriangleMesh(p, t) for _, p, t in sheets])
 

@@ -189,7 +189,6 @@ class Simulation:
             if os.environ.get("MUSCLE_FENICS_DEBUG"):
                 raise
         finally:
-            stop.restore()
             wall = time.perf_counter() - t_start
             if bar:
                 bar.close()
@@ -213,6 +212,7 @@ class Simulation:
                 summary.update(pacer.report(float(times[min(n_steps, n_target)]), p.dt,
                                             n_steps / wall if wall > 0 else 0.0))
             write_summary(out / "summary.json", summary, comm)
+            stop.restore()  # a signal from here on no longer lands inside the outputs
         return summary
 
     def _summary_base(self, n_target: int) -> dict:

@@ -180,6 +180,81 @@ def read_mesh_file(path: str | Path):
                            ) from None
 
 
+def mesh_cells(mesh, cell_type: str, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The points (m, 3) and the ``cell_type`` cells of a meshio mesh read from file
+    ``name``, checked: finite coordinates, every index naming a point of the file."""
+    points = np.asarray(mesh.points, dtype=np.float64)
+    if points.ndim != 2 or len(points) == 0:
+        raise SurfaceError(f"{name} holds no points")
+    points = np.column_stack([points, np.zeros((len(points), 3))])[:, :3]
+    blocks = [np.asarray(c.data) for c in mesh.cells if c.type == cell_type]
+    if not blocks:
+        raise SurfaceError(f"{name} holds no {cell_type} cells")
+    cells = np.concatenate(blocks).astype(np.int64)
+    if not np.all(np.isfinite(points)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(points), axis=1))[0])
+        raise SurfaceError(f"{name}: point {bad} has non-finite coordinates")
+    wrong = (cells < 0) | (cells >= len(points))
+    if np.any(wrong):
+        row = int(np.flatnonzero(wrong.any(axis=1))[0])
+        raise SurfaceError(f"{name}: {cell_type} {row} names point {int(cells[row][wrong[row]][0])}"
+                           f", but the file has {len(points)} points (0 to {len(points) - 1})")
+    return points, cells
+
+
+def crossing_triangles(v: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Pairs (k, 2) of triangles that cross each other without sharing a vertex: an edge of
+    one passes through the interior of the other (Möller–Trumbore on the segment, strict
+    inequalities with a relative tolerance of 1e-9, so touching is not crossing). Candidate
+    pairs: centroids closer than the sum of the two triangles' circumradii (a k-d tree), then
+    overlapping bounding boxes. Coplanar overlaps are not detected."""
+    from scipy.spatial import cKDTree
+
+    tri = v[t]
+    centre = tri.mean(axis=1)
+    radius = np.linalg.norm(tri - centre[:, None], axis=2).max(axis=1)
+    tree = cKDTree(centre)
+    r_typ = float(np.quantile(radius, 0.95))
+    pairs = tree.query_pairs(2.0 * r_typ, output_type="ndarray")
+    big = np.flatnonzero(radius > r_typ)
+    extra = [np.column_stack([np.full(len(n), i), n]) for i in big
+             for n in [np.asarray(tree.query_ball_point(centre[i], radius[i] + radius.max()))]
+             if len(n)]
+    pairs = np.unique(np.sort(np.concatenate([pairs.reshape(-1, 2), *extra]), axis=1), axis=0)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    a, b = pairs[:, 0], pairs[:, 1]
+    pairs = pairs[np.all((lo[a] <= hi[b]) & (lo[b] <= hi[a]), axis=1)]
+    share = (t[pairs[:, 0]][:, :, None] == t[pairs[:, 1]][:, None, :]).any(axis=(1, 2))
+    pairs = pairs[~share]
+    if len(pairs) == 0:
+        return pairs.reshape(0, 2)
+    scale = float(np.ptp(v, axis=0).max())
+    hit = np.zeros(len(pairs), dtype=bool)
+    for first, second in ((0, 1), (1, 0)):
+        T = tri[pairs[:, second]]
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            p = tri[pairs[:, first], i]
+            q = tri[pairs[:, first], j]
+            hit |= _segment_crosses(p, q, T, scale)
+    return pairs[hit]
+
+
+def _segment_crosses(p, q, T, scale, tol=1e-9):
+    a, b, c = T[:, 0], T[:, 1], T[:, 2]
+    e1, e2, d = b - a, c - a, q - p
+    h = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, h)
+    ok = np.abs(det) > 1e-12 * scale ** 3
+    f = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = p - a
+    u = f * np.einsum("ij,ij->i", s, h)
+    qv = np.cross(s, e1)
+    w = f * np.einsum("ij,ij->i", d, qv)
+    t = f * np.einsum("ij,ij->i", e2, qv)
+    return ok & (u > tol) & (w > tol) & (u + w < 1 - tol) & (t > tol) & (t < 1 - tol)
+
+
 class SurfaceSpanError(SurfaceError):
     """A surface whose size (after scaling) is not that of a muscle: the unit is wrong."""
 
@@ -193,20 +268,22 @@ def load_surface(path: str | Path, scale: float = 1.0,
     """Read a closed triangle surface with meshio (STL, OBJ, VTK, PLY, ...), scaled to m;
     ``span``: the plausible range of its largest extent (m), else :class:`SurfaceSpanError`."""
     path = Path(path)
-    mesh = read_mesh_file(path)
-    tris = [c.data for c in mesh.cells if c.type == "triangle"]
-    if not tris:
-        raise SurfaceError(f"surface file {path} holds no triangles")
-    raw = np.asarray(mesh.points, dtype=np.float64)[:, :3]
-    if not np.all(np.isfinite(raw)):
-        raise SurfaceError(f"surface file {path} has non-finite vertex coordinates")
+    raw, triangles = mesh_cells(read_mesh_file(path), "triangle", f"surface file {path}")
     if span is not None:
         with np.errstate(all="ignore"):
             extent = float(np.max(np.ptp(raw, axis=0)) * scale)
         if not span[0] <= extent <= span[1]:
             raise SurfaceSpanError(extent)
-    vertices, triangles = _merge_duplicate_vertices(raw * scale, np.concatenate(tris))
-    return Surface(vertices, triangles)
+    vertices, triangles = _merge_duplicate_vertices(raw * scale, triangles)
+    surface = Surface(vertices, triangles)
+    crossing = crossing_triangles(surface.vertices, surface.triangles)
+    if len(crossing):
+        i, j = (int(k) for k in crossing[0])
+        x = surface.vertices[surface.triangles[i]].mean(axis=0)
+        raise SurfaceError(f"surface file {path} intersects itself: {len(crossing)} pairs of "
+                           f"triangles cross (e.g. {i} and {j} near ({x[0]:.4g}, {x[1]:.4g}, "
+                           f"{x[2]:.4g}) m); its inside is not defined: repair the mesh")
+    return surface
 
 
 def _merge_duplicate_vertices(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
