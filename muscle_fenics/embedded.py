@@ -37,6 +37,7 @@ segments, 20 hexes) the lines' S·K takes 0.4 ms against 1.0 ms for scipy's spar
 from __future__ import annotations
 
 import typing
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -120,6 +121,27 @@ def _fold(mine, starts, counts, G, K):
                     for c in range(9):
                         H[row, c] += g * K[el, a, b, c]
     return H
+
+
+@dataclass(slots=True)
+class JacobianMap:
+    """Where an embedded model's element tangents go in the global matrix: ``S`` maps the
+    element blocks to the unique upper (or all) node pairs (rows, cols); ``indptr``,
+    ``indices``, ``rowmap``: the CSR pattern handed to PETSc's setValuesBlockedIJV; ``src``,
+    ``transposed``: each stored block's source pair and whether it is mirrored; ``mask``:
+    zero where a row or column is Dirichlet-constrained; ``fold``: the merged-node weights of
+    the folded path (None: direct)."""
+
+    S: typing.Any
+    rows: np.ndarray
+    cols: np.ndarray
+    rowmap: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    mask: np.ndarray
+    src: np.ndarray
+    transposed: np.ndarray
+    fold: tuple | None
 
 
 class EmbeddedElements:
@@ -218,7 +240,7 @@ class EmbeddedElements:
     def node_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) global node indices of every block this rank writes."""
         m = self._map()
-        return m["rows"], m["cols"]
+        return m.rows, m.cols
 
     def _map(self):
         if self._jacobian_map is not None:
@@ -284,37 +306,34 @@ class EmbeddedElements:
         urows, ucols = unique // n_nodes, unique % n_nodes
         row_ids, ncol = np.unique(urows, return_counts=True)
         indptr = np.concatenate([[0], np.cumsum(ncol)]).astype(np.int32)
-        self._jacobian_map = {
-            "S": S, "rows": urows, "cols": ucols, "rowmap": row_ids.astype(np.int32),
-            "indptr": indptr, "indices": ucols.astype(np.int32),
-            "mask": np.ones((len(unique), 9)),
-            "src": src.astype(np.int64), "transposed": transposed,
-            # stage 1 of the folded path: merged-node weights G (keys, m) per element
-            "fold": (mine, starts.astype(np.int64), counts.astype(np.int64),
-                     np.ascontiguousarray(G)) if folded else None,
-        }
+        self._jacobian_map = JacobianMap(
+            S=S, rows=urows, cols=ucols, rowmap=row_ids.astype(np.int32), indptr=indptr,
+            indices=ucols.astype(np.int32), mask=np.ones((len(unique), 9)),
+            src=src.astype(np.int64), transposed=transposed,
+            fold=(mine, starts.astype(np.int64), counts.astype(np.int64),
+                  np.ascontiguousarray(G)) if folded else None)
         return self._jacobian_map
 
     def set_dirichlet_mask(self, constrained_global: typing.Callable[[np.ndarray], np.ndarray]):
         """Zero rows/columns of constrained dofs: ``constrained_global(nodes)`` -> (n, 3) bool."""
         m = self._map()
-        rc = constrained_global(m["rows"])
-        cc = constrained_global(m["cols"])
-        m["mask"] = ((~rc)[:, :, None] * (~cc)[:, None, :]).reshape(-1, 9).astype(np.float64)
+        rc = constrained_global(m.rows)
+        cc = constrained_global(m.cols)
+        m.mask = ((~rc)[:, :, None] * (~cc)[:, None, :]).reshape(-1, 9).astype(np.float64)
 
     def add_tangents(self, A, K: np.ndarray) -> None:
         """A += Jᵀ K J (global indices, ADD; A is not assembled here). K is (elements, 3, 3)
         when collapsed, else (elements, m, m, 3, 3) with K[e, a, b] = ∂r_a/∂x_b."""
         m = self._map()
-        S = m["S"]
+        S = m.S
         K = np.ascontiguousarray(K, dtype=np.float64)
-        if m["fold"] is not None:
-            K = _fold(*m["fold"], K.reshape(len(self.elements), self.elements.shape[1], -1, 9))
+        if m.fold is not None:
+            K = _fold(*m.fold, K.reshape(len(self.elements), self.elements.shape[1], -1, 9))
         upper = _block_values(S.indptr, S.indices, S.data, K.reshape(-1, 9))
-        values = _mirror(upper, m["src"], m["transposed"], m["mask"])
+        values = _mirror(upper, m.src, m.transposed, m.mask)
         # petsc4py's blocked IJV takes each 3×3 block's values contiguously (row-major)
-        A.setValuesBlockedIJV(m["indptr"], m["indices"], values.reshape(-1),
-                              addv=ADD, rowmap=m["rowmap"])
+        A.setValuesBlockedIJV(m.indptr, m.indices, values.reshape(-1),
+                              addv=ADD, rowmap=m.rowmap)
 
 
 class ElementTerm:
