@@ -159,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
         raise _Terminated
 
     previous = None
-    if threading.current_thread() is threading.main_thread():
+    main_thread = threading.current_thread() is threading.main_thread()
+    if main_thread:
         previous = signal.signal(signal.SIGTERM, terminated)
     try:
         return _main(argv)
@@ -168,12 +169,18 @@ def main(argv: list[str] | None = None) -> int:
     except _Terminated:
         return _stopped("SIGTERM", 143)
     finally:
-        if previous is not None:
+        if main_thread and argv is None:
+            # the command is done and its outputs are complete: a signal during the
+            # interpreter's shutdown must not turn its exit status into a kill
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        elif previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
 
 def _stopped(name: str, code: int) -> int:
-    print(f"muscle-fenics: interrupted by {name} before the first step", file=sys.stderr)
+    print(f"muscle-fenics: interrupted by {name} outside the time steps (while building, or "
+          "after the last step was written)", file=sys.stderr)
     return code
 
 
