@@ -45,7 +45,7 @@ from muscle_fenics.options import (
     RegistrationOptions,
     SolverOptions,
 )
-from muscle_fenics.scene import GeometryKind, Scene, SceneError, Tissue
+from muscle_fenics.scene import MAX_SEGMENTS, GeometryKind, Scene, SceneError, Tissue
 from muscle_fenics.surface import (
     Surface,
     SurfaceError,
@@ -266,6 +266,10 @@ def fiber_model(scene: Scene, surface: Surface, morph: arch.Morph) -> FiberModel
         area = arch.insertion_area(f.architecture, morph)
         reference = arch.insertion_area(arch.Architecture.BIPENNATE, morph)
         n = f.n_fibers or max(1, int(round(f.reference_fibers * area / reference)))
+        if n * f.segments_per_fiber > MAX_SEGMENTS:
+            raise SceneError("fibers.reference_fibers", f.reference_fibers,
+                             f"gives {n} fibers × {f.segments_per_fiber} segments, more than "
+                             f"{MAX_SEGMENTS:.0e}")
         fibers = arch.make_fibers(f.architecture, n, f.segments_per_fiber, morph)
     F0 = f.max_isometric_force or f.reference_force * n / f.reference_fibers
     outside = ~surface.inside(fibers.points)

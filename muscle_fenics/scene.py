@@ -167,7 +167,7 @@ class GridSection:
     )
     samples: int = _key(
         8, "sub-samples per direction in each Gauss point's sub-box (volume fractions)",
-        _at_least(1),
+        _between(1, 32),
     )
     quadrature_points: int = _key(
         2, "Gauss points per direction of the deviatoric energy: 2 | 3 (finer in cut hexes)",
@@ -294,7 +294,7 @@ class FibersSection:
         0.0, "F0 of the whole muscle, N (0: the reference force per fiber × Nbf)",
         _non_negative,
     )
-    reference_fibers: int = _key(150, "the paper's bipennate fiber count", _at_least(1))
+    reference_fibers: int = _key(150, "the paper's bipennate fiber count", _between(1, 100_000))
     reference_force: float = _key(1000.0, "the paper's bipennate F0, N", _positive)
     margin: float = _key(
         0.92, "fibers fill this fraction of the muscle's radius", lambda v: None
@@ -377,7 +377,7 @@ class EmgSection:
     band: tuple[float, float] = _key((20.0, 450.0), "band-pass Butterworth edges, Hz",
                                      _pair_increasing, 2)
     lowpass: float = _key(6.0, "envelope low-pass cut-off, Hz", _positive)
-    order: int = _key(4, "Butterworth order of both filters", _at_least(1))
+    order: int = _key(4, "Butterworth order of both filters", _between(1, 12))
     causal: bool = _key(False, "forward filters only (what a live stream allows); false: "
                         "zero-phase")
     dynamics: Dynamics = _key(Dynamics.ZAJAC, "zajac | buchanan | none")
@@ -409,16 +409,18 @@ class SolverSection:
     dt: float = _key(1e-3, "time step, s", _positive)
     t_end: float = _key(0.1, "end time, s", _positive)
     pc: Preconditioner = _key(Preconditioner.AUTO, "auto | jacobi | sor | gamg | lu")
-    ksp_max_it: int = _key(50, "MINRES iteration cap (the paper: 50)", _at_least(1))
+    ksp_max_it: int = _key(50, "MINRES iteration cap (the paper: 50)", _between(1, 100_000))
     pc_lag: int = _key(
         0, "rebuild the LU factorisation every pc_lag-th Newton iteration, across steps, and "
         "solve with GMRES (1: every iteration, MINRES; 0: 1 for embedded, 10 for reference)",
         _non_negative)
     ksp_rtol: float = _key(1e-8, "MINRES relative tolerance (the paper: 1e-8)", _positive)
-    newton_max_it: int = _key(25, "Newton iteration cap (newton, quasistatic)", _at_least(1))
+    newton_max_it: int = _key(25, "Newton iteration cap (newton, quasistatic)",
+                              _between(1, 1000))
     newton_rtol: float = _key(1e-9, "Newton relative residual tolerance", _positive)
     newton_atol: float = _key(1e-9, "Newton absolute residual tolerance, N", _positive)
-    max_cutbacks: int = _key(6, "times a failed step is retried with dt halved", _non_negative)
+    max_cutbacks: int = _key(6, "times a failed step is retried with dt halved",
+                             _between(0, 50))
     rayleigh_mass: float = _key(0.0, "Rayleigh damping α (C = αM + βK), 1/s", _non_negative)
     rayleigh_stiffness: float = _key(0.0, "Rayleigh damping β, s", _non_negative)
     max_residual_growth: float = _key(
@@ -450,11 +452,11 @@ class RegistrationSection:
     target: str | None = _key(None, "closed target surface (meshio: STL, OBJ, PLY, VTK, VTU)")
     scale: float = _key(1.0, "factor from the target file's unit to m (1e-3 for mm)", _positive)
     prealign: Prealign = _key(Prealign.PRINCIPAL_AXES, "none | principal_axes")
-    stages: int = _key(6, "stiffness stages", _at_least(1))
+    stages: int = _key(6, "stiffness stages", _between(1, 100))
     stiffness: tuple[float, float] = _key(
         (0.3, 300.0), "[β0, β1]: attraction stiffness per unit area of the first and last "
         "stage, in units of μ0/h (geometric in between)", _stiffness_pair, 2)
-    icp_iterations: int = _key(3, "closest-point updates (solves) per stage", _at_least(1))
+    icp_iterations: int = _key(3, "closest-point updates (solves) per stage", _between(1, 100))
     symmetric: bool = _key(True, "also pull the target's vertices onto the generic surface")
     poisson_ratio: float = _key(
         0.3, "ν of the compressible neo-Hookean regulariser (each tissue's μ0)",
