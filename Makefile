@@ -4,7 +4,10 @@
 #
 # The FEniCSx stack comes from Debian (DOLFINx 0.5.2, PETSc 3.18, numpy 1.24) and lives in the
 # system interpreter; .venv sees it through --system-site-packages. pip installs only this
-# project (editable, no dependencies) and ruff: it never touches Debian's numpy.
+# project (editable, no dependencies) and ruff: it never touches Debian's numpy. OpenBLAS
+# (serial: no threads to oversubscribe under MPI) replaces Debian's reference BLAS behind
+# MUMPS and numpy through the alternatives system: the reference's LU factorisation is 3.9×
+# faster with it (measured, docs/benchmarks.md "Solvers").
 
 SHELL := /bin/bash
 SYSPY := /usr/bin/python3
@@ -14,7 +17,7 @@ STAMP := $(VENV)/.setup-done
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 APT_PACKAGES := python3-dolfinx-real python3-petsc4py python3-ufl python3-gmsh python3-meshio python3-numba \
 	python3-mpi4py python3-scipy python3-matplotlib python3-tqdm python3-pytest python3-venv \
-	python3-setuptools python3-wheel openmpi-bin
+	python3-setuptools python3-wheel openmpi-bin libopenblas0-serial
 STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, numba, mpi4py, scipy, matplotlib, tqdm, pytest, setuptools
 RUFF := ruff==0.8.4
 EZC3D := ezc3d==1.7.2
@@ -26,7 +29,8 @@ DEMO_OUT := results/demo
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml Makefile
-	@if ! $(SYSPY) -c "$(STACK_CHECK)" 2>/dev/null || ! command -v mpirun >/dev/null; then \
+	@if ! $(SYSPY) -c "$(STACK_CHECK)" 2>/dev/null || ! command -v mpirun >/dev/null \
+		|| ! ls /usr/lib/*/openblas-serial/libblas.so.3 >/dev/null 2>&1; then \
 		echo "== installing the Debian FEniCSx stack (apt-get)"; \
 		$(SUDO) apt-get update -qq && \
 		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $(APT_PACKAGES); \

@@ -425,15 +425,25 @@ def describe_muscle(scene: Scene) -> Muscle:
 
 def solver_options(scene: Scene) -> SolverOptions:
     solver = scene.solver
-    lag = solver.pc_lag or (10 if scene.model.kind == ModelKind.REFERENCE else 1)
+    if solver.petsc:
+        from muscle_fenics.petsc import check_petsc_options, petsc_option_problem
+
+        for key, value in solver.petsc:
+            why = petsc_option_problem(key, value)
+            if why:
+                raise SceneError(f"solver.petsc.{key}", value, why)
+        why = check_petsc_options(tuple(solver.petsc))
+        if why:
+            raise SceneError("solver.petsc", dict(solver.petsc), why)
     return SolverOptions(
         scheme=solver.scheme, pc=solver.pc, ksp_max_it=solver.ksp_max_it,
         ksp_rtol=solver.ksp_rtol, newton_max_it=solver.newton_max_it,
         newton_rtol=solver.newton_rtol, newton_atol=solver.newton_atol,
         max_cutbacks=solver.max_cutbacks, rayleigh_mass=solver.rayleigh_mass,
         rayleigh_stiffness=solver.rayleigh_stiffness,
-        max_residual_growth=solver.max_residual_growth, pc_lag=lag,
-        newton_fallback=solver.newton_fallback,
+        max_residual_growth=solver.max_residual_growth, pc_lag=solver.pc_lag,
+        newton_fallback=solver.newton_fallback, rebuild_its=solver.pc_rebuild_its,
+        petsc=solver.petsc,
     )
 
 

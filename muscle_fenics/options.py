@@ -148,9 +148,15 @@ class SolverOptions:
     rayleigh_stiffness: float = 0.0
     max_residual_growth: float = 3.0
     pc_lag: int = 1
+    """1: a fresh factorisation at every Newton iteration (MINRES); N > 1: every N-th (GMRES);
+    0: automatic by size (the stepper's REUSE_ABOVE and rebuild rule)."""
     newton_fallback: bool = True
     """A linearized step that the residual-growth safeguard rejects is solved by Newton
     (with the models' exact laws) before Δt is cut."""
+    rebuild_its: int = 12
+    """With a reused factorisation: rebuild it after a solve that took more iterations."""
+    petsc: tuple[tuple[str, str], ...] = ()
+    """``[solver.petsc]``: PETSc options for the stepper's solvers (validated keys)."""
 
     @property
     def pc_type(self) -> str:

@@ -18,6 +18,7 @@ import itertools
 
 import dolfinx
 import dolfinx.fem.petsc
+import numpy as np
 import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -51,10 +52,77 @@ MATRIX_TYPE = "baij"
 """Jacobians are block AIJ (3×3 blocks of the vector displacement): measured on the bipennate
 coarse scene, DOLFINx's matrix assembly 0.68 → 0.28 ms and the embedded terms' block inserts
 (``setValuesBlockedIJV``) 0.19 → 0.035 ms per call against AIJ; the 640-hex LU factorises
-faster too (PETSc's LU 193 → 124 ms)."""
+faster too (PETSc's LU 193 → 124 ms). AMG preconditioners get AIJ (PETSc 3.18's GAMG cannot
+build its graph from BAIJ)."""
 MUMPS_ABOVE = 3000
 """Serial systems larger than this (global dofs) are factorised by MUMPS: PETSc's own LU took
 0.65 s per factorisation of the 8k-dof P2 reference against MUMPS's 0.05 s (measured)."""
+
+
+PETSC_KEYS = ("ksp_type", "pc_type", "ksp_rtol", "ksp_atol", "ksp_max_it", "ksp_norm_type",
+              "ksp_gmres_restart", "ksp_initial_guess_nonzero")
+"""The ``[solver.petsc]`` keys accepted as they are (besides those under PETSC_PREFIXES)."""
+PETSC_PREFIXES = ("pc_factor_", "pc_gamg_", "pc_hypre_", "pc_mg_", "mg_levels_", "mg_coarse_",
+                  "mat_mumps_", "pc_asm_", "sub_", "pc_sor_", "ksp_chebyshev_")
+"""Families of ``[solver.petsc]`` keys passed through to PETSc (its manual pages document
+them); everything else (snes_*, -prefixed names, typos) is refused."""
+AMG = ("gamg", "hypre", "ml")
+"""Preconditioners that get the rigid-body near-nullspace and an AIJ matrix."""
+
+
+def petsc_option_problem(key: str, value: str) -> str | None:
+    """Why ``key = value`` is not an acceptable ``[solver.petsc]`` entry (None: it is). The
+    values of ksp_type and pc_type are checked against PETSc's types; the rest is checked by
+    PETSc itself when a solver is set up with it (:func:`check_petsc_options`)."""
+    import re
+
+    if not re.fullmatch(r"[a-z][a-z0-9_]*", key):
+        return "PETSc option names are lower-case words joined by _ (no leading -)"
+    if key not in PETSC_KEYS and not key.startswith(PETSC_PREFIXES):
+        return (f"not a documented solver.petsc key (documented: {', '.join(PETSC_KEYS)} and "
+                f"the families {', '.join(k + '*' for k in PETSC_PREFIXES)})")
+    types = {"ksp_type": PETSc.KSP.Type, "pc_type": PETSc.PC.Type}
+    if key in types:
+        known = sorted(v for k, v in vars(types[key]).items()
+                       if not k.startswith("_") and isinstance(v, str))
+        if value not in known:
+            return f"not a PETSc {key[:-5].upper()} type (one of {', '.join(known)})"
+    if key in ("ksp_rtol", "ksp_atol"):
+        try:
+            if not 0 < float(value) < 1e30:
+                return "must be a positive number"
+        except ValueError:
+            return "must be a number"
+    if key in ("ksp_max_it", "ksp_gmres_restart"):
+        if not value.isdigit() or not 1 <= int(value) <= 100_000:
+            return "must be an integer in [1, 100000]"
+    return None
+
+
+def check_petsc_options(options: tuple[tuple[str, str], ...]) -> str | None:
+    """Set up a KSP on a 2×2 SPD matrix with ``options`` under a scratch prefix: PETSc's own
+    complaint about a value, or None. Options PETSc does not use here are not detected."""
+    prefix = f"mfcheck{next(_prefix_counter)}_"
+    opts = PETSc.Options()
+    A = PETSc.Mat().createAIJ([2, 2], nnz=2, comm=PETSc.COMM_SELF)
+    A.setValues([0, 1], [0, 1], [2.0, -1.0, -1.0, 2.0])
+    A.assemble()
+    ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+    try:
+        for k, v in options:
+            opts[prefix + k] = v
+        ksp.setOptionsPrefix(prefix)
+        ksp.setOperators(A)
+        ksp.setFromOptions()
+        ksp.setUp()
+    except PETSc.Error as exc:
+        return f"PETSc refuses it (error {exc.ierr})"
+    finally:
+        for k, _ in options:
+            del opts[prefix + k]
+        ksp.destroy()
+        A.destroy()
+    return None
 
 
 def make_snes(
@@ -68,13 +136,17 @@ def make_snes(
     ksp_rtol: float,
     n_dofs: int = 0,
     pc_lag: int = 1,
+    reuse: bool = False,
+    extra: tuple[tuple[str, str], ...] = (),
 ) -> PETSc.SNES:
     """SNES with KSP MINRES.
 
     ``one_iteration``: SNES ``ksponly`` (exactly one Newton step, the linearized scheme);
     otherwise ``newtonls`` with a backtracking line search. ``pc`` is a PETSc PC type name
     (``lu`` uses MUMPS in parallel and above ``MUMPS_ABOVE`` dofs, PETSc's own LU for small
-    serial systems, where it is faster).
+    serial systems, where it is faster). ``reuse``: GMRES, the preconditioner built from a
+    separate matrix that the caller refreshes when it decides (the stepper's rebuild rule).
+    ``extra``: ``[solver.petsc]`` options, applied last (they win).
     """
     snes = PETSc.SNES().create(comm)
     prefix = f"mf{next(_prefix_counter)}_"
@@ -88,26 +160,77 @@ def make_snes(
     # pc_lag > 1: the factorisation is rebuilt every pc_lag-th Newton iteration (across steps),
     # GMRES then solves with the current Jacobian (MINRES needs the exact factor of a
     # symmetric operator to stay a direct solve)
-    opts[f"{prefix}ksp_type"] = "minres" if pc_lag == 1 else "gmres"
-    if pc_lag > 1:
+    opts[f"{prefix}ksp_type"] = "minres" if pc_lag == 1 and not reuse else "gmres"
+    if pc_lag > 1 and not reuse:
         opts[f"{prefix}snes_lag_preconditioner"] = pc_lag
         opts[f"{prefix}snes_lag_preconditioner_persists"] = True
+    if reuse:  # right preconditioning: the tolerance is on the true residual, whatever the
+        opts[f"{prefix}ksp_pc_side"] = "right"  # age of the factorisation
     opts[f"{prefix}pc_type"] = pc
     if pc == "sor":
         opts[f"{prefix}pc_sor_symmetric"] = None
     if pc == "lu" and (comm.size > 1 or n_dofs > MUMPS_ABOVE):
         opts[f"{prefix}pc_factor_mat_solver_type"] = "mumps"
+    for k, v in extra:
+        opts[prefix + k] = v
     snes.setFromOptions()
     snes.setTolerances(rtol=rtol, atol=atol, stol=0.0, max_it=max_it)
     snes.setMaxKSPFailures(max(1, max_it))
     ksp = snes.getKSP()
     ksp.setTolerances(rtol=ksp_rtol, atol=0.0, max_it=ksp_max_it)
-    ksp.setNormType(PETSc.KSP.NormType.PRECONDITIONED)
+    ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED if reuse
+                    else PETSc.KSP.NormType.PRECONDITIONED)
     ksp.setFromOptions()
     for key in list(opts.getAll()):
         if key.startswith(prefix):
             del opts[key]
     return snes
+
+
+def effective_pc(pc: str, extra: tuple[tuple[str, str], ...]) -> str:
+    """The PC type a solver ends up with: ``[solver.petsc]``'s pc_type if given."""
+    return dict(extra).get("pc_type", pc)
+
+
+def rigid_body_nullspace(V) -> PETSc.NullSpace:
+    """The six rigid-body modes of a vector Lagrange space (translations, rotations about the
+    axes through the origin), orthonormalised: the near-nullspace AMG needs for elasticity."""
+    import dolfinx.la
+
+    imap, bs = V.dofmap.index_map, V.dofmap.index_map_bs
+    n = imap.size_local
+    x = V.tabulate_dof_coordinates()[:n]
+    basis = [dolfinx.la.create_petsc_vector(imap, bs) for _ in range(6)]
+    modes = np.zeros((6, n, 3))
+    for k in range(3):
+        modes[k, :, k] = 1.0
+    modes[3, :, 0], modes[3, :, 1] = -x[:, 1], x[:, 0]
+    modes[4, :, 1], modes[4, :, 2] = -x[:, 2], x[:, 1]
+    modes[5, :, 0], modes[5, :, 2] = x[:, 2], -x[:, 0]
+    for b, m in zip(basis, modes, strict=True):
+        b.array[:] = m.ravel()
+    dolfinx.la.orthonormalize(basis)
+    return PETSc.NullSpace().create(vectors=basis, comm=V.mesh.comm)
+
+
+LOGGED_EVENTS = ("SNESFunctionEval", "SNESJacobianEval", "PCSetUp", "KSPSolve", "MatSolve",
+                 "MatLUFactorNum", "MatMult")
+
+
+def start_event_log() -> None:
+    """PETSc's event log on (its overhead is a few µs per event)."""
+    PETSc.Log.begin()
+
+
+def event_times(comm) -> dict[str, float]:
+    """Seconds spent in :data:`LOGGED_EVENTS` so far, the slowest rank's."""
+    return {name: comm.allreduce(float(PETSc.Log.Event(name).getPerfInfo()["time"]), op=MAX)
+            for name in LOGGED_EVENTS}
+
+
+def ksp_capped(reason: int) -> bool:
+    """The linear solve stopped at its iteration cap (not converged)."""
+    return reason == PETSc.KSP.ConvergedReason.DIVERGED_MAX_IT
 
 
 def ksp_failed_hard(reason: int) -> bool:
@@ -116,6 +239,7 @@ def ksp_failed_hard(reason: int) -> bool:
 
 
 NORM_INFINITY = PETSc.NormType.NORM_INFINITY
+SAME_NONZERO_PATTERN = PETSc.Mat.Structure.SAME_NONZERO_PATTERN
 LOR = MPI.LOR
 MAX = MPI.MAX
 ADD = PETSc.InsertMode.ADD
@@ -149,8 +273,8 @@ class SplitForm:
         """The rank-local value of a functional (reduce it over ranks)."""
         return sum(dolfinx.fem.assemble_scalar(p) for p in self.parts)
 
-    def create_matrix(self) -> PETSc.Mat:
-        return dolfinx.fem.petsc.create_matrix(self.parts[0], MATRIX_TYPE)
+    def create_matrix(self, mat_type: str = MATRIX_TYPE) -> PETSc.Mat:
+        return dolfinx.fem.petsc.create_matrix(self.parts[0], mat_type)
 
     def assemble_vector(self, b: PETSc.Vec) -> None:
         """b += Σ parts (local, ghosts not accumulated)."""
@@ -173,7 +297,8 @@ class SplitForm:
             dolfinx.fem.petsc.apply_lifting(b, [part], [bcs], x0=[x0], scale=scale)
 
 
-def create_extended_matrix(form, index_map, rows_global, cols_global) -> PETSc.Mat:
+def create_extended_matrix(form, index_map, rows_global, cols_global,
+                           mat_type: str = MATRIX_TYPE) -> PETSc.Mat:
     """The matrix of ``form`` with the extra node-pair blocks (global node indices) added to
     its sparsity pattern, so that embedded terms never allocate in the Newton loop.
 
@@ -198,7 +323,7 @@ def create_extended_matrix(form, index_map, rows_global, cols_global) -> PETSc.M
     for r in np.unique(lr):
         pattern.insert(np.array([r], dtype=np.int32), np.unique(lc[lr == r]))
     pattern.assemble()
-    A = dolfinx.cpp.la.petsc.create_matrix(form.mesh.comm, pattern, MATRIX_TYPE)
+    A = dolfinx.cpp.la.petsc.create_matrix(form.mesh.comm, pattern, mat_type)
     if not np.all(ok) or form.mesh.comm.size > 1:
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
     return A

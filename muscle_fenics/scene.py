@@ -116,6 +116,11 @@ def _between(lo, hi, why=""):
     return check
 
 
+class OptionsTable(tuple):
+    """A free table of (key, value-as-string) pairs, validated where it is used
+    (``[solver.petsc]``: muscle_fenics/describe.py against muscle_fenics/petsc.py)."""
+
+
 MAX_CELLS = 200_000
 """The key's hard bound (≈ 700 k dofs, whose LU factor alone needs ≈ 90 GB); below it, what a
 run may use is decided from the estimate of muscle_fenics/budget.py against the machine."""
@@ -412,8 +417,18 @@ class SolverSection:
     ksp_max_it: int = _key(50, "MINRES iteration cap (the paper: 50)", _between(1, 100_000))
     pc_lag: int = _key(
         0, "rebuild the LU factorisation every pc_lag-th Newton iteration, across steps, and "
-        "solve with GMRES (1: every iteration, MINRES; 0: 1 for embedded, 10 for reference)",
-        _non_negative)
+        "solve with GMRES (1: every iteration, MINRES; 0: automatic — every iteration up to "
+        "1000 dofs, above that reused until a solve takes more than pc_rebuild_its iterations)",
+        _between(0, 1000))
+    pc_rebuild_its: int = _key(
+        12, "with a reused factorisation (pc_lag = 0, > 1000 dofs): rebuild it after a GMRES "
+        "solve that took more iterations", _between(1, 1000))
+    petsc: OptionsTable = _key(
+        OptionsTable(), "[solver.petsc]: PETSc options of the step's solvers, e.g. "
+        "{ksp_type = \"cg\", pc_type = \"gamg\"} (keys: ksp_type, pc_type, ksp_rtol, ksp_atol, "
+        "ksp_max_it, ksp_norm_type, ksp_gmres_restart, ksp_initial_guess_nonzero and the "
+        "families pc_factor_*, pc_gamg_*, pc_hypre_*, pc_mg_*, mg_levels_*, mg_coarse_*, "
+        "mat_mumps_*, pc_asm_*, sub_*, pc_sor_*, ksp_chebyshev_*)")
     ksp_rtol: float = _key(1e-8, "MINRES relative tolerance (the paper: 1e-8)", _positive)
     newton_max_it: int = _key(25, "Newton iteration cap (newton, quasistatic)",
                               _between(1, 1000))
@@ -518,6 +533,15 @@ def _type_name(tp) -> str:
 
 def _convert(value, tp, path: str, length: int | None):
     """Convert a TOML value to the annotated type ``tp`` or raise SceneError."""
+    if tp is OptionsTable:
+        if not isinstance(value, dict):
+            raise SceneError(path, value, "must be a table of option = value")
+        pairs = []
+        for k, v in value.items():
+            if isinstance(v, dict | list) or v != v:
+                raise SceneError(f"{path}.{k}", v, "must be a string, number or boolean")
+            pairs.append((str(k), str(v).lower() if isinstance(v, bool) else str(v)))
+        return OptionsTable(pairs)
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(tp) if a is not type(None)]

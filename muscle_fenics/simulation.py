@@ -24,6 +24,7 @@ import ufl
 from mpi4py import MPI
 
 from muscle_fenics import checkpoint, ghost
+from muscle_fenics import petsc as mp
 from muscle_fenics.aponeurosis import Membrane
 from muscle_fenics.boundary import Boundary, LoadRegionError
 from muscle_fenics.describe import Plan
@@ -129,6 +130,8 @@ class Simulation:
             pacer = Pacer()
         stop = _Interrupts()
         k = k_start
+        mp.start_event_log()
+        events_before = mp.event_times(comm)
 
         def save_checkpoint(steps: int) -> None:
             checkpoint.save(out, comm, checkpoint.Progress(
@@ -197,6 +200,13 @@ class Simulation:
             for w in embedded_out:
                 w.close()
             done = n_steps - (progress_at.rows if progress_at else 0)
+            events = mp.event_times(comm)
+            summary.update(
+                petsc_events_s={k: v - events_before[k] for k, v in events.items()},
+                preconditioner_rebuilds=self.stepper.total_rebuilds,
+                capped_linear_solves=self.stepper.total_capped,
+                factorisation_reused=self.stepper.reuse,
+            )
             summary.update(
                 n_steps=n_steps, t_reached_s=float(times[min(k, n_target)]), wall_s=wall,
                 steps_per_s=done / wall if wall > 0 else 0.0,

@@ -53,6 +53,10 @@ from muscle_fenics import petsc as mp
 from muscle_fenics.options import Scheme, SolverOptions
 from muscle_fenics.state import StepState
 
+REUSE_ABOVE = 1000
+"""Global dofs above which (pc_lag = 0, LU) the factorisation is reused across Newton
+iterations and steps by the rebuild rule of :meth:`Stepper._rebuild_due`; below, MINRES with
+a fresh factorisation per iteration is as fast (measured, docs/benchmarks.md "Solvers")."""
 EASY_ITERATIONS = 5
 """A continuation sub-step converged in at most this many Newton iterations doubles Δλ."""
 
@@ -179,7 +183,22 @@ class Stepper:
         self.Jf = mp.SplitForm(jacobian)
         self.f_int_form = mp.SplitForm(f_int)
         self.jacobian_terms = [t for t in physics.vector_terms if hasattr(t, "add_jacobian")]
-        self.A = self._create_matrix()
+        n_dofs = V.dofmap.index_map.size_global * V.dofmap.index_map_bs
+        pc_type = mp.effective_pc(options.pc_type, options.petsc)
+        # pc_lag 0 (auto): above REUSE_ABOVE dofs the factorisation is reused across Newton
+        # iterations and steps and rebuilt by the measured iteration count (_rebuild_due)
+        self.reuse = options.pc_lag == 0 and n_dofs > REUSE_ABOVE and pc_type in ("lu",
+                                                                                 "cholesky")
+        lag = max(options.pc_lag, 1)
+        mat_type = "aij" if pc_type in mp.AMG else mp.MATRIX_TYPE
+        self.A = self._create_matrix(mat_type)
+        self.P = self._create_matrix(mat_type) if self.reuse else self.A
+        self._P_ready = False
+        self._force_rebuild = False
+        self.total_rebuilds = 0
+        self.total_capped = 0
+        if pc_type in mp.AMG:
+            self.A.setNearNullSpace(mp.rigid_body_nullspace(V))
         if self.jacobian_terms:
             constrained = self._constrained_nodes(V, physics.bcs)
             for term in self.jacobian_terms:
@@ -191,19 +210,18 @@ class Stepper:
         one = options.scheme == Scheme.LINEARIZED
         self.snes = mp.make_snes(
             self.comm, one, options.newton_max_it, options.newton_rtol, options.newton_atol,
-            options.pc_type, options.ksp_max_it, options.ksp_rtol,
-            V.dofmap.index_map.size_global * V.dofmap.index_map_bs, options.pc_lag,
-        )
+            options.pc_type, options.ksp_max_it, options.ksp_rtol, n_dofs, lag, self.reuse,
+            options.petsc)
         self.snes.setFunction(self._F, self.b)
-        self.snes.setJacobian(self._J, self.A, self.A)
+        self.snes.setJacobian(self._J, self.A, self.P)
         self.snes_newton = None
         if one and options.newton_fallback:
             self.snes_newton = mp.make_snes(
                 self.comm, False, options.newton_max_it, options.newton_rtol,
                 options.newton_atol, options.pc_type, options.ksp_max_it, options.ksp_rtol,
-                V.dofmap.index_map.size_global * V.dofmap.index_map_bs, options.pc_lag)
+                n_dofs, lag, self.reuse, options.petsc)
             self.snes_newton.setFunction(self._F, self.b)
-            self.snes_newton.setJacobian(self._J, self.A, self.A)
+            self.snes_newton.setJacobian(self._J, self.A, self.P)
         self._iterated = False
         self.total_fallbacks = 0
         self.total_substeps = 0
@@ -253,10 +271,10 @@ class Stepper:
         mass.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
         return mass
 
-    def _create_matrix(self):
+    def _create_matrix(self, mat_type: str = mp.MATRIX_TYPE):
         """The Jacobian matrix: the FEM pattern extended by the embedded terms' node pairs."""
         if not self.jacobian_terms:
-            return self.Jf.create_matrix()
+            return self.Jf.create_matrix(mat_type)
         imap = self.V.dofmap.index_map
         rows, cols = [], []
         for term in self.jacobian_terms:
@@ -264,7 +282,7 @@ class Stepper:
             rows.append(r)
             cols.append(c)
         return mp.create_extended_matrix(self.Jf.parts[0], imap, np.concatenate(rows),
-                                         np.concatenate(cols))
+                                         np.concatenate(cols), mat_type)
 
     @staticmethod
     def _owned_bc_dofs(bcs) -> np.ndarray:
@@ -426,6 +444,29 @@ class Stepper:
         return mask
 
     def _J(self, snes, x, A, P) -> None:
+        self._assemble_jacobian(x, A)
+        if P.handle == A.handle or not self._rebuild_due(snes):
+            return  # P untouched: PETSc keeps the factorisation of the last rebuild
+        t = time.perf_counter()
+        if self._P_ready:
+            A.copy(P, structure=mp.SAME_NONZERO_PATTERN)
+        else:
+            self._assemble_jacobian(x, P)  # the same routine: the same pattern
+            self._P_ready = True
+        self._force_rebuild = False
+        self.total_rebuilds += 1
+        self._clock("solver", t)
+
+    def _rebuild_due(self, snes) -> bool:
+        """Reuse rule: the preconditioner is rebuilt from the current Jacobian at the first
+        solve, after a solve that took more than ``rebuild_its`` iterations or failed, and
+        when a step asks for it (a capped solve is retried with a fresh factorisation)."""
+        ksp = snes.getKSP()
+        return (self._force_rebuild or not self._P_ready
+                or ksp.getIterationNumber() > self.options.rebuild_its
+                or ksp.getConvergedReason() < 0)
+
+    def _assemble_jacobian(self, x, A) -> None:
         t = time.perf_counter()
         self._set_state(x)
         A.zeroEntries()
@@ -493,28 +534,36 @@ class Stepper:
             self.physics.update(t)
         else:
             self.physics.apply_loads(loads)
-        # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
-        self._residual_norms.clear()
-        self.u_n.vector.copy(self.x)
-        if not linearized:
-            self.x.axpy(h, self.v_n.vector)
-        charged = sum(self.cost.values())
-        t_solve = time.perf_counter()
-        snes.solve(None, self.x)
-        inside = sum(self.cost.values()) - charged  # the callbacks' share
-        self.cost["solver"] = (self.cost.get("solver", 0.0) + time.perf_counter() - t_solve
-                               - inside)
+        ksp = snes.getKSP()
+        lin_its = 0
+        for retry in range(2 if self.reuse else 1):
+            # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
+            self._residual_norms.clear()
+            self.u_n.vector.copy(self.x)
+            if not linearized:
+                self.x.axpy(h, self.v_n.vector)
+            charged = sum(self.cost.values())
+            t_solve = time.perf_counter()
+            snes.solve(None, self.x)
+            inside = sum(self.cost.values()) - charged  # the callbacks' share
+            self.cost["solver"] = (self.cost.get("solver", 0.0) + time.perf_counter()
+                                   - t_solve - inside)
+            lin_its += snes.getLinearSolveIterations()
+            if not (linearized and self.reuse and ksp.getConvergedReason() < 0 and not retry):
+                break
+            self._force_rebuild = True  # a reused factorisation did not do: a fresh one
         reason = snes.getConvergedReason()
         its = snes.getIterationNumber()
-        ksp = snes.getKSP()
-        lin_its = snes.getLinearSolveIterations()
         finite = bool(np.isfinite(self.x.norm()))
         if not finite:
             return False, "the solution became NaN/inf", its, lin_its
         if linearized:
             kr = ksp.getConvergedReason()
-            if mp.ksp_failed_hard(kr):
-                return False, f"MINRES failed ({mp.ksp_reason_name(kr)})", its, lin_its
+            if mp.ksp_failed_hard(kr) or (mp.ksp_capped(kr) and self.reuse):
+                return False, (f"the linear solve failed ({mp.ksp_reason_name(kr)} after "
+                               f"{ksp.getIterationNumber()} iterations)"), its, lin_its
+            if mp.ksp_capped(kr):
+                self.total_capped += 1  # the paper's inexact setting: counted, reported
             # safeguard: the one Newton step must not multiply the residual (0: off)
             growth = self.options.max_residual_growth
             if growth > 0:
@@ -529,7 +578,10 @@ class Stepper:
                                    f"({before:.3g} -> {after:.3g} N)"), its, lin_its
             return True, "", max(its, 1), lin_its
         if reason <= 0:
-            return False, f"Newton did not converge ({mp.snes_reason_name(reason)})", its, lin_its
+            kr = ksp.getConvergedReason()
+            return False, (f"Newton did not converge ({mp.snes_reason_name(reason)}; the last "
+                           f"linear solve: {mp.ksp_reason_name(kr)} after "
+                           f"{ksp.getIterationNumber()} iterations)"), its, lin_its
         return True, "", its, lin_its
 
     def advance(self, t0: float, t1: float) -> list[StepReport]:

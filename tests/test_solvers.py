@@ -1,0 +1,94 @@
+"""Linear solver configurations: ``[solver.petsc]`` (validated, passed through), AMG with the
+rigid-body near-nullspace, the reused factorisation with its rebuild rule, and Krylov
+failures reported with PETSc's reason.
+
+Each configuration must give the converged Newton solution of the default (a fresh LU
+factorisation per iteration) to the solver tolerances, serially and on two ranks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import SCENES, run_rejected
+from mpi4py import MPI
+
+from muscle_fenics.scene import load_scene
+from muscle_fenics.simulation import build
+
+NEWTON = ["solver.scheme=\"newton\"", "solver.dt=0.005", "solver.t_end=0.04",
+          "activation.ramp={t0=0.0, t1=0.04, a0=0.0, a1=0.6}", "output.fields_every=0",
+          "solver.newton_rtol=1e-11", "solver.newton_atol=1e-11"]
+
+
+def _forces(scene, sets, out):
+    sim = build(load_scene(SCENES / scene, [*NEWTON, *sets]))
+    summary = sim.run(out, progress=False)
+    assert summary["status"] == "ok", summary["message"]
+    f = None
+    if MPI.COMM_WORLD.rank == 0:
+        rows = np.loadtxt(out / "forces.csv", delimiter=",", skiprows=1)
+        f = rows[np.isin(np.round(rows[:, 0] / 0.005, 9) % 1, 0.0), 2]  # the 5 ms steps
+    return MPI.COMM_WORLD.bcast(f, root=0), summary, sim
+
+
+def test_a_reused_factorisation_gives_the_fresh_one_s_solution(tmp_out):
+    """300 hexes (≈ 1 400 dofs, above REUSE_ABOVE): the factorisation is reused and rebuilt
+    by the iteration count; the converged forces equal those of pc_lag = 1."""
+    exact, _, _ = _forces("parallel.toml", ["grid.cells=300", "solver.pc_lag=1"],
+                          tmp_out / "exact")
+    reused, summary, sim = _forces("parallel.toml", ["grid.cells=300"], tmp_out / "reused")
+    assert sim.n_dofs > 1000 and sim.stepper.reuse
+    assert summary["preconditioner_rebuilds"] < summary["newton_iterations"]
+    assert np.max(np.abs(reused - exact)) <= 1e-8 * np.max(np.abs(exact))
+
+
+@pytest.mark.parametrize("petsc", [
+    '{ksp_type="cg", pc_type="gamg", ksp_rtol=1e-12, ksp_max_it=2000}',
+    '{ksp_type="gmres", pc_type="hypre", ksp_rtol=1e-12, ksp_max_it=2000}',
+    '{ksp_type="minres", pc_type="lu", pc_factor_mat_solver_type="mumps"}',
+], ids=["cg+gamg", "gmres+hypre", "minres+mumps"])
+def test_petsc_options_give_lus_solution(petsc, tmp_out):
+    """A box in uniaxial stretch (48 → 240 dofs): AMG (with the near-nullspace) and MUMPS
+    chosen through [solver.petsc] converge to the default's forces."""
+    sets = ["grid.cells=[6, 2, 2]", "solver.scheme=\"quasistatic\""]  # no Δt in the answer
+    exact, _, _ = _forces("uniaxial.toml", sets, tmp_out / "lu")
+    other, summary, sim = _forces("uniaxial.toml", [*sets, f"solver.petsc={petsc}"],
+                                  tmp_out / "other")
+    assert np.max(np.abs(other - exact)) <= 1e-7 * np.max(np.abs(exact))
+    if "gamg" in petsc or "hypre" in petsc:
+        assert sim.stepper.A.getNearNullSpace().getVecs()  # the rigid-body modes are on
+
+
+@pytest.mark.skip_in_parallel
+@pytest.mark.parametrize("entry, why", [
+    ('{snes_type="ngmres"}', "not a documented solver.petsc key"),
+    ('{pc_type="ludicrous"}', "not a PETSc PC type"),
+    ('{ksp_rtol=-1}', "must be a positive number"),
+    ('{ksp_max_it=0}', "must be an integer"),
+    ('{pc_type="gamg", pc_gamg_type="nonsense"}', "PETSc refuses it"),
+    ('{"-ksp_type"="cg"}', "lower-case words"),
+    ('"cg"', "must be a table"),
+])
+def test_bad_petsc_entries_are_one_line(entry, why, tmp_path, capsys):
+    err = run_rejected("parallel", f"solver.petsc={entry}", tmp_path, capsys)
+    assert why in err and "solver.petsc" in err
+
+
+@pytest.mark.skip_in_parallel
+def test_a_diverged_krylov_solve_is_reported_with_petscs_reason(tmp_path):
+    """Newton with a Krylov solve that cannot converge fails with PETSc's reason; the
+    linearized scheme's capped solves (the paper's inexact setting) are counted."""
+    sim = build(load_scene(SCENES / "parallel.toml", [
+        *NEWTON, 'solver.petsc={ksp_type="cg", pc_type="jacobi", ksp_max_it=1}',
+        "solver.max_cutbacks=0"]))
+    s = sim.run(tmp_path / "n", progress=False)
+    assert s["status"] == "failed" and "DIVERGED_MAX_IT after 1 iterations" in s["message"]
+    sim = build(load_scene(SCENES / "parallel.toml", [
+        "solver.t_end=0.01", "solver.dt=0.005", "output.fields_every=0", "activation.constant=0.5",
+        'solver.petsc={pc_type="jacobi", ksp_max_it=2}', "solver.max_residual_growth=0"]))
+    s = sim.run(tmp_path / "l", progress=False)
+    assert s["capped_linear_solves"] >= 1
+    assert json.loads((tmp_path / "l" / "summary.json").read_text())["capped_linear_solves"] \
+        == s["capped_linear_solves"]
