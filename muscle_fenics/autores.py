@@ -40,7 +40,8 @@ def physics_key(scene) -> str:
     d = dataclasses.asdict(scene)
     for k in ("grid", "output", "path"):
         d.pop(k, None)
-    d["solver"] = {k: v for k, v in d["solver"].items() if k not in ("scheme", "pc_lag")}
+    d["solver"] = {k: v for k, v in d["solver"].items()
+                   if k not in ("scheme", "pc_lag", "pc_rebuild_its", "petsc")}
     d["geometry_file"] = str(scene.surface_file) if scene.geometry.file else None
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 

@@ -418,10 +418,10 @@ class SolverSection:
     pc_lag: int = _key(
         0, "rebuild the LU factorisation every pc_lag-th Newton iteration, across steps, and "
         "solve with GMRES (1: every iteration, MINRES; 0: automatic — every iteration up to "
-        "1000 dofs, above that reused until a solve takes more than pc_rebuild_its iterations)",
+        "500 dofs, above that reused until a solve takes more than pc_rebuild_its iterations)",
         _between(0, 1000))
     pc_rebuild_its: int = _key(
-        12, "with a reused factorisation (pc_lag = 0, > 1000 dofs): rebuild it after a GMRES "
+        12, "with a reused factorisation (pc_lag = 0, > 500 dofs): rebuild it after a GMRES "
         "solve that took more iterations", _between(1, 1000))
     petsc: OptionsTable = _key(
         OptionsTable(), "[solver.petsc]: PETSc options of the step's solvers, e.g. "
@@ -850,6 +850,9 @@ def scene_to_dict(scene: Scene) -> dict:
                 continue
             if dataclasses.is_dataclass(v):
                 out[f.name] = table(v)
+            elif isinstance(v, OptionsTable):
+                if v:
+                    out[f.name] = dict(v)
             elif isinstance(v, tuple) and v and dataclasses.is_dataclass(v[0]):
                 out[f.name] = [table(x) for x in v]
             elif isinstance(v, enum.Enum):

@@ -53,10 +53,12 @@ from muscle_fenics import petsc as mp
 from muscle_fenics.options import Scheme, SolverOptions
 from muscle_fenics.state import StepState
 
-REUSE_ABOVE = 1000
+REUSE_ABOVE = 500
 """Global dofs above which (pc_lag = 0, LU) the factorisation is reused across Newton
 iterations and steps by the rebuild rule of :meth:`Stepper._rebuild_due`; below, MINRES with
-a fresh factorisation per iteration is as fast (measured, docs/benchmarks.md "Solvers")."""
+a fresh factorisation per iteration is within 3–10 % as fast and exact in one iteration
+(measured on the parallel muscle: 162 / 438 / 816 / 1 635 dofs, 4.25 → 3.82, 6.08 → 5.91,
+14.6 → 10.1, 59.1 → 26.4 ms per step; docs/benchmarks.md "Solvers")."""
 EASY_ITERATIONS = 5
 """A continuation sub-step converged in at most this many Newton iterations doubles Δλ."""
 

@@ -34,7 +34,7 @@ def _forces(scene, sets, out):
 
 
 def test_a_reused_factorisation_gives_the_fresh_one_s_solution(tmp_out):
-    """300 hexes (≈ 1 400 dofs, above REUSE_ABOVE): the factorisation is reused and rebuilt
+    """300 hexes (≈ 1 600 dofs, above REUSE_ABOVE): the factorisation is reused and rebuilt
     by the iteration count; the converged forces equal those of pc_lag = 1."""
     exact, _, _ = _forces("parallel.toml", ["grid.cells=300", "solver.pc_lag=1"],
                           tmp_out / "exact")
@@ -92,3 +92,17 @@ def test_a_diverged_krylov_solve_is_reported_with_petscs_reason(tmp_path):
     assert s["capped_linear_solves"] >= 1
     assert json.loads((tmp_path / "l" / "summary.json").read_text())["capped_linear_solves"] \
         == s["capped_linear_solves"]
+
+
+def test_petsc_options_survive_a_written_scene():
+    """A registered scene is written back as TOML (muscle_fenics/personalise.py): the
+    [solver.petsc] table round-trips, and an empty one writes nothing."""
+    import tomllib
+
+    from muscle_fenics.scene import dumps_toml, scene_from_dict, scene_to_dict
+
+    for sets in (['solver.petsc={ksp_type="cg", ksp_rtol=1e-10}'], []):
+        s = load_scene(SCENES / "parallel.toml", sets)
+        text = dumps_toml(scene_to_dict(s))
+        again = scene_from_dict(tomllib.loads(text), s.path)
+        assert again.solver == s.solver and ("[solver.petsc]" in text) == bool(sets)
