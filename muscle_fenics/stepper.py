@@ -329,6 +329,9 @@ class Stepper:
         muscle_fenics/checkpoint.py): u, u_n, v_n, the accepted internal force, the
         continuation's last loads, fraction and secant, the iteration totals."""
         empty = np.zeros(0)
+        # the next step rebuilds a reused factorisation, here and in a run resumed from this
+        # snapshot (which starts without one): both then solve with the same factors
+        self._force_rebuild = True
         last = self._last_step
         loads = self._equilibrium_loads
         f = self.accepted_internal_force

@@ -134,19 +134,23 @@ def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(
     assert summary["resumed_at_s"] > 0
 
 
-def test_resume_recomputes_the_tail_to_the_same_forces(comm, tmp_out):
+@pytest.mark.parametrize("cells", [18, 150], ids=["fresh-LU", "reused-LU"])
+def test_resume_recomputes_the_tail_to_the_same_forces(cells, comm, tmp_out):
     """Serial and on 2 ranks: a finished run with checkpoints, its tail recomputed from the
-    last checkpoint by a freshly built simulation, equals itself to 1e-12."""
+    last checkpoint by a freshly built simulation, equals itself to 1e-12 — also on a grid
+    above 500 dofs, whose factorisation is reused (a checkpoint makes both runs rebuild it)."""
     from muscle_fenics.scene import load_scene
     from muscle_fenics.simulation import build
 
-    scene = load_scene(SCENES / "pennate.toml", [*STEPS, "solver.t_end=0.2"])
-    out = tmp_out / "run"
+    scene = load_scene(SCENES / "pennate.toml", [*STEPS, "solver.t_end=0.2",
+                                                 f"grid.cells={cells}"])
+    out = tmp_out / f"run{cells}"
     first = build(scene).run(out, progress=False)
     assert first["status"] == "ok"
     before = _forces(out / "forces.csv") if comm.rank == 0 else None
     again = build(scene).run(out, progress=False, resume=True)
     assert again["status"] == "ok" and again["resumed_at_s"] == pytest.approx(0.18)
+    assert again["factorisation_reused"] == (cells > 18)
     if comm.rank == 0:
         after = _forces(out / "forces.csv")
         assert after.shape == before.shape
