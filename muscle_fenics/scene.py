@@ -827,7 +827,9 @@ def schema_markdown() -> str:
                 walk(LoadSection, "boundary.loads[]", LoadSection())
                 continue
             shown = value.value if isinstance(value, enum.Enum) else value
-            if isinstance(shown, tuple):
+            if isinstance(shown, OptionsTable):
+                shown = dict(shown)
+            elif isinstance(shown, tuple):
                 shown = list(shown)
             doc = f.metadata.get("doc", "").replace("|", "\\|")
             rows.append(f"| `{key}` | `{shown!r}` | {doc} |".replace("`None`", "—"))
