@@ -17,7 +17,7 @@ STAMP := $(VENV)/.setup-done
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 APT_PACKAGES := python3-dolfinx-real python3-petsc4py python3-ufl python3-gmsh python3-meshio python3-numba \
 	python3-mpi4py python3-scipy python3-matplotlib python3-tqdm python3-pytest python3-venv \
-	python3-setuptools python3-wheel openmpi-bin libopenblas0-serial
+	python3-setuptools python3-wheel openmpi-bin
 STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, numba, mpi4py, scipy, matplotlib, tqdm, pytest, setuptools
 RUFF := ruff==0.8.4
 EZC3D := ezc3d==1.7.2
@@ -29,11 +29,17 @@ DEMO_OUT := results/demo
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml Makefile
-	@if ! $(SYSPY) -c "$(STACK_CHECK)" 2>/dev/null || ! command -v mpirun >/dev/null \
-		|| ! ls /usr/lib/*/openblas-serial/libblas.so.3 >/dev/null 2>&1; then \
+	@if ! $(SYSPY) -c "$(STACK_CHECK)" 2>/dev/null || ! command -v mpirun >/dev/null; then \
 		echo "== installing the Debian FEniCSx stack (apt-get)"; \
 		$(SUDO) apt-get update -qq && \
 		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $(APT_PACKAGES); \
+	fi
+	@if ! ls /usr/lib/*/openblas-serial/libblas.so.3 >/dev/null 2>&1; then \
+		echo "== installing OpenBLAS for MUMPS (apt-get)"; \
+		( $(SUDO) apt-get update -qq && \
+		  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq libopenblas0-serial ) \
+		|| echo "== warning: OpenBLAS not installed: MUMPS runs on the reference BLAS" \
+			"(factorisations about 4x slower; results unchanged)"; \
 	fi
 	@[ -x $(PY) ] || $(SYSPY) -m venv --system-site-packages $(VENV)
 	@$(PY) -m pip install -q --no-deps --no-build-isolation -e .
