@@ -274,14 +274,14 @@ INTERRUPT_ARGS = ["--set", "solver.t_end=3.0", "--set", "solver.dt=0.005",
                   "--set", "output.checkpoint_every=25", "--set", "output.fields_every=5"]
 
 
-def interrupt_campaign(n: int, rng, out: Path) -> list[dict]:
+def interrupt_campaign(n: int, rng) -> list[dict]:
     from muscle_fenics.series import read_series
 
     scene = str(SCENES / "bipennate.toml")
-    ref_dir = out / "uninterrupted"
-    subprocess.run(_cli("run", scene, "--quiet", "--overwrite", "--out", str(ref_dir),
-                        *INTERRUPT_ARGS), env=_env(), check=True, capture_output=True)
-    reference = np.loadtxt(ref_dir / "forces.csv", delimiter=",", skiprows=1)
+    with tempfile.TemporaryDirectory() as tmp:  # the uninterrupted run: only its forces
+        subprocess.run(_cli("run", scene, "--quiet", "--out", tmp, *INTERRUPT_ARGS),
+                       env=_env(), check=True, capture_output=True)
+        reference = np.loadtxt(Path(tmp) / "forces.csv", delimiter=",", skiprows=1)
     scale = float(np.max(np.abs(reference[:, 2])))
     rows = []
     sigs = [signal.SIGINT, signal.SIGTERM, signal.SIGKILL]
@@ -387,7 +387,7 @@ def main() -> None:
     bad = [o for o in outcomes if not o.ok]
     for o in bad:
         print(f"  FAIL {o.name}: {o.why}: {o.line}")
-    interrupts = interrupt_campaign(6 if args.quick else args.interrupts, rng, args.out)
+    interrupts = interrupt_campaign(6 if args.quick else args.interrupts, rng)
     cost = checkpoint_cost(1 if args.quick else 3)
     result = {
         "bad_inputs": {"cases": len(outcomes), "passed": len(outcomes) - len(bad),

@@ -19,7 +19,6 @@ truncates the binary file after the last array they name and appends from there.
 
 from __future__ import annotations
 
-import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,6 +101,8 @@ class SeriesWriter:
         self.path = Path(path)
         self.bin = self.path.with_suffix(".bin")
         self.comm = comm
+        self._mesh_xml: str | None = None
+        self._rendered: list[str] = []
         if fresh and comm.rank == 0:
             self.bin.unlink(missing_ok=True)
         comm.barrier()
@@ -133,34 +134,34 @@ class SeriesWriter:
         self._write_index()
 
     def _write_index(self) -> None:
+        """Rewrite the index (rank 0): the steps' XML is rendered once each and kept, so a
+        rewrite costs one write of the file, not a rendering of every step again."""
         if self.comm.rank != 0:
             return
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(self._xml())
-        tmp.replace(self.path)
-
-    def _xml(self) -> str:
         b = self.bin.name
-        topo, per = TOPOLOGY[self.cell_type]
-        m = self.topology.shape[0]
-        mesh = (f'<Topology TopologyType="{topo}" NumberOfElements="{m}" '
+        if self._mesh_xml is None:
+            topo, per = TOPOLOGY[self.cell_type]
+            self._mesh_xml = (
+                f'<Topology TopologyType="{topo}" NumberOfElements="{self.topology.shape[0]}" '
                 f'NodesPerElement="{per}">{self.topology.xml(b)}</Topology>'
-                f'<Geometry GeometryType="XYZ">{self.geometry.xml(b)}</Geometry>')
-        static = "".join(_attribute(n, c, it, b) for n, c, it in self.static)
-        grids = []
-        for k, s in enumerate(self.steps):
-            grids.append(f'<Grid Name="step_{k}" GridType="Uniform"><Time Value="{s.t!r}"/>'
-                         + mesh + static
-                         + "".join(_attribute(n, c, it, b) for n, c, it in s.arrays)
-                         + "</Grid>\n")
-        if not grids:  # the mesh alone, until the first step
-            grids.append(f'<Grid Name="mesh" GridType="Uniform">{mesh}{static}</Grid>\n')
+                f'<Geometry GeometryType="XYZ">{self.geometry.xml(b)}</Geometry>'
+                + "".join(_attribute(n, c, it, b) for n, c, it in self.static))
+        for k in range(len(self._rendered), len(self.steps)):
+            st = self.steps[k]
+            self._rendered.append(
+                f'<Grid Name="step_{k}" GridType="Uniform"><Time Value="{st.t!r}"/>'
+                + self._mesh_xml + "".join(_attribute(n, c, it, b) for n, c, it in st.arrays)
+                + "</Grid>\n")
+        grids = self._rendered or [  # the mesh alone, until the first step
+            f'<Grid Name="mesh" GridType="Uniform">{self._mesh_xml}</Grid>\n']
         names = ",".join(n for n, _, _ in self.static)
-        return ('<?xml version="1.0"?>\n<Xdmf Version="3.0"><Domain>\n'
-                f'<Grid Name="{self.path.stem}" GridType="Collection" '
-                f'CollectionType="Temporal">\n<Information Name="{STATIC}" Value="{names}"/>\n'
-                + "".join(grids)
-                + "</Grid></Domain></Xdmf>\n")
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text('<?xml version="1.0"?>\n<Xdmf Version="3.0"><Domain>\n'
+                       f'<Grid Name="{self.path.stem}" GridType="Collection" '
+                       f'CollectionType="Temporal">\n'
+                       f'<Information Name="{STATIC}" Value="{names}"/>\n'
+                       + "".join(grids) + "</Grid></Domain></Xdmf>\n")
+        tmp.replace(self.path)
 
     def close(self) -> None:
         if self.file is not None:
@@ -246,12 +247,3 @@ def read_series(path: Path) -> Series:
         cell_data.append({n: a for n, c, a in arrays if c == "Cell"})
     return Series(load(index.geometry), load(index.topology), index.cell_type,
                   np.array([s.t for s in index.steps]), point_data, cell_data)
-
-
-def fsync_path(path: Path) -> None:
-    """fsync a file (its data on the disk, not only in the page cache)."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

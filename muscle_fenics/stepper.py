@@ -209,21 +209,18 @@ class Stepper:
         self.x = u.vector.copy()
         self._bc_check = u.vector.copy()
         self.f_int = self.f_int_form.create_vector()
-        one = options.scheme == Scheme.LINEARIZED
-        self.snes = mp.make_snes(
-            self.comm, one, options.newton_max_it, options.newton_rtol, options.newton_atol,
-            options.pc_type, options.ksp_max_it, options.ksp_rtol, n_dofs, lag, self.reuse,
-            options.petsc)
-        self.snes.setFunction(self._F, self.b)
-        self.snes.setJacobian(self._J, self.A, self.P)
-        self.snes_newton = None
-        if one and options.newton_fallback:
-            self.snes_newton = mp.make_snes(
-                self.comm, False, options.newton_max_it, options.newton_rtol,
+        def solver(one_iteration: bool):
+            snes = mp.make_snes(
+                self.comm, one_iteration, options.newton_max_it, options.newton_rtol,
                 options.newton_atol, options.pc_type, options.ksp_max_it, options.ksp_rtol,
                 n_dofs, lag, self.reuse, options.petsc)
-            self.snes_newton.setFunction(self._F, self.b)
-            self.snes_newton.setJacobian(self._J, self.A, self.P)
+            snes.setFunction(self._F, self.b)
+            snes.setJacobian(self._J, self.A, self.P)
+            return snes
+
+        one = options.scheme == Scheme.LINEARIZED
+        self.snes = solver(one)
+        self.snes_newton = solver(False) if one and options.newton_fallback else None
         self._iterated = False
         self.total_fallbacks = 0
         self.total_substeps = 0
