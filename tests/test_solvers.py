@@ -106,3 +106,77 @@ def test_petsc_options_survive_a_written_scene():
         text = dumps_toml(scene_to_dict(s))
         again = scene_from_dict(tomllib.loads(text), s.path)
         assert again.solver == s.solver and ("[solver.petsc]" in text) == bool(sets)
+
+
+def _laplacian(comm, n: int, shift: float):
+    """The 1D Laplacian (Dirichlet) plus ``shift`` on the diagonal, distributed by rows."""
+    from petsc4py import PETSc
+
+    A = PETSc.Mat().createAIJ([n, n], nnz=3, comm=comm)
+    lo, hi = A.getOwnershipRange()
+    for i in range(lo, hi):
+        A.setValue(i, i, 2.0 + shift)
+        if i > 0:
+            A.setValue(i, i - 1, -1.0)
+        if i < n - 1:
+            A.setValue(i, i + 1, -1.0)
+    A.assemble()
+    return A
+
+
+@pytest.mark.parametrize("repeat", [True, False])
+def test_a_kept_factorisation_is_refreshed_by_the_rule(repeat):
+    """KeptFactorisation: the first solve factorises; a solve with the kept factor of another
+    operator iterates; one that fails is repeated at once with a fresh factor (``repeat``)
+    or handed back failed with the next solve refreshed — the rule the stepper relies on."""
+    from petsc4py import PETSc
+
+    from muscle_fenics import petsc as mp
+
+    comm = MPI.COMM_WORLD
+    n = 200
+    A = _laplacian(comm, n, 0.0)
+    P = A.duplicate(copy=True)
+    refreshes = []
+
+    def refresh(A_, P_):
+        A_.copy(P_, structure=mp.SAME_NONZERO_PATTERN)
+        refreshes.append(1)
+
+    kept = mp.KeptFactorisation(refresh, rebuild_its=12, repeat_failed=repeat)
+    ksp = PETSc.KSP().create(comm)
+    ksp.setType(PETSc.KSP.Type.PYTHON)
+    ksp.setPythonContext(kept)
+    ksp.getPC().setType(PETSc.PC.Type.NONE)
+    inner = PETSc.KSP().create(comm)
+    inner.setType("gmres")
+    inner.setPCSide(PETSc.PC.Side.RIGHT)
+    inner.getPC().setType("lu")
+    if comm.size > 1:
+        inner.getPC().setFactorSolverType("mumps")
+    inner.setTolerances(rtol=1e-10, atol=0.0, max_it=3)
+    kept.inner = inner
+    b = A.createVecLeft()
+    b.set(1.0)
+    x = b.duplicate()
+
+    def solve(M):
+        ksp.setOperators(M, P)
+        ksp.solve(b, x)
+        r = b.duplicate()
+        M.mult(x, r)
+        r.axpy(-1.0, b)
+        return ksp.getIterationNumber(), ksp.getConvergedReason(), r.norm() / b.norm()
+
+    its, reason, res = solve(A)
+    assert len(refreshes) == 1 and its == 1 and reason > 0 and res < 1e-10
+    its, reason, res = solve(A)  # the same operator: the kept factor is exact
+    assert len(refreshes) == 1 and its == 1 and res < 1e-10
+    far = _laplacian(comm, n, 0.5)  # a kept factor of A cannot solve it in 3 iterations
+    its, reason, res = solve(far)
+    if repeat:
+        assert len(refreshes) == 2 and reason > 0 and res < 1e-10 and its == 3 + 1
+    else:
+        assert len(refreshes) == 1 and reason == PETSc.KSP.ConvergedReason.DIVERGED_MAX_IT
+        its, reason, res = solve(far)  # refreshed before this solve
+        assert len(refreshes) == 2 and its == 1 and res < 1e-10
