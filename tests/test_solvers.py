@@ -180,3 +180,26 @@ def test_a_kept_factorisation_is_refreshed_by_the_rule(repeat):
         assert len(refreshes) == 1 and reason == PETSc.KSP.ConvergedReason.DIVERGED_MAX_IT
         its, reason, res = solve(far)  # refreshed before this solve
         assert len(refreshes) == 2 and its == 1 and res < 1e-10
+
+
+def test_the_mixed_split_eliminates_to_the_reference_jacobian():
+    """benchmarks/saddle_point.py's u–p saddle point (pressure per volumetric point, γ = 10 μ
+    left in the displacement block) is the reference's Newton system: eliminating the
+    pressure gives A to round-off, and the Schur-fieldsplit solve gives LU's δu to the
+    solver tolerance (serial and on 2 ranks: the nest's per-rank numbering)."""
+    import importlib.util
+
+    from conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("saddle_point",
+                                                  ROOT / "benchmarks" / "saddle_point.py")
+    sp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sp)
+    h = 0.014
+    sim, A, r = sp.newton_system("tetrahedra", h)
+    x_lu, _ = sp.lu(A, r)
+    A00, Bt, B, C, S = sp.blocks(sim, A, 10.0, h)
+    assert sp.elimination_error(A, A00, Bt, B, C) < 1e-12
+    out = sp.fieldsplit(A, r, x_lu, A00, Bt, B, C, S, "lu")
+    assert out["reason"].startswith("CONVERGED") and out["error_vs_lu"] < 1e-6
+    assert out["iterations"] < 60  # the augmented split's Schur preconditioner works
