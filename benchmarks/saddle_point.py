@@ -154,7 +154,7 @@ def lu(A, r):
     return x, time.perf_counter() - t0
 
 
-def fieldsplit(A, r, x_lu, A00, Bt, B, C, S, inner: str) -> dict:
+def fieldsplit(A, r, x_lu, A00, Bt, B, C, S, inner: str, inner_rtol: float = 1e-2) -> dict:
     """FGMRES + Schur fieldsplit on the saddle point; δu compared with LU's."""
     K = PETSc.Mat().createNest([[A00, Bt], [B, C]], comm=A.comm)
     is_u, is_p = K.getNestISs()[0]
@@ -179,7 +179,7 @@ def fieldsplit(A, r, x_lu, A00, Bt, B, C, S, inner: str) -> dict:
         settings.update(fieldsplit_u_ksp_type="preonly", fieldsplit_u_pc_type="lu",
                         fieldsplit_u_pc_factor_mat_solver_type="mumps")
     else:
-        settings.update(fieldsplit_u_ksp_type="gmres", fieldsplit_u_ksp_rtol=1e-2,
+        settings.update(fieldsplit_u_ksp_type="gmres", fieldsplit_u_ksp_rtol=inner_rtol,
                         fieldsplit_u_ksp_max_it=200, fieldsplit_u_pc_type="gamg")
     for k, v in settings.items():
         opts[k] = v

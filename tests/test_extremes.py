@@ -22,7 +22,7 @@ PULL = ["activation.constant=1.0", "boundary.ramp_time=0.005", "solver.t_end=0.0
         "boundary.loads=[{kind='point', position=[0.05, 0.0, 0.0], force=[1000.0, 0.0, 0.0]}]"]
 CASES = {
     # name: (scene, overrides, the outcome measured and pinned: "ok", or "failed" with a
-    # message; a case that changes outcome is a change to look at)
+    # message, "ok|failed" at an edge; a case that changes outcome is a change to look at)
     "activation 0": ("parallel", ["activation.constant=0.0"], "ok"),
     "activation 1": ("parallel", ["activation.constant=1.0"], "ok"),
     "0 → 1 within one step (linearized)": (
@@ -52,8 +52,10 @@ CASES = {
         "parallel", [*PULL, "fibers.force_velocity=paper", "solver.scheme=newton"], "ok"),
     "fast lengthening at the fv pole, 1000 N axial pull (linearized)": (
         "parallel", [*PULL, "fibers.force_velocity=paper"], "failed"),
+    # at the edge: completes with 109 of 114 steps cut back on one machine, stops on another
+    # (the same code; round-off of the BLAS decides): either outcome, cleanly
     "fast lengthening, bounded fv, 1000 N axial pull (linearized)": (
-        "parallel", PULL, "failed"),
+        "parallel", PULL, "ok|failed"),
     "large transverse pull (200 N)": (
         "muscle", ["boundary.loads=[{kind='point', position=[0.05, 0.0, 0.0], "
                    "force=[0.0, 200.0, 0.0]}]"], "ok"),
@@ -78,8 +80,8 @@ def test_extreme_case_converges_or_stops_cleanly(name, tmp_path):
     print(f"\n[envelope] {name}: {summary['status']}, {summary['n_steps']} steps "
           f"({cut} cut back), peak {summary['peak_tendon_force_N']:.4g} N; "
           f"{summary['message'][:120]}")
-    assert summary["status"] == expected, summary["message"]
-    if expected == "failed":  # a clean stop: where and why
+    assert summary["status"] in expected.split("|"), summary["message"]
+    if summary["status"] == "failed":  # a clean stop: where and why
         assert "failed after" in summary["message"] and "t = " in summary["message"]
     assert np.isfinite(summary["peak_tendon_force_N"])
     if name == "activation 0":  # no activation, no load: the muscle stays at rest
