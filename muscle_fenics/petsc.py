@@ -136,7 +136,7 @@ def make_snes(
     ksp_rtol: float,
     n_dofs: int = 0,
     pc_lag: int = 1,
-    reuse: KeptFactorisation | None = None,
+    reuse: bool = False,
     extra: tuple[tuple[str, str], ...] = (),
 ) -> PETSc.SNES:
     """SNES with KSP MINRES.
@@ -144,9 +144,9 @@ def make_snes(
     ``one_iteration``: SNES ``ksponly`` (exactly one Newton step, the linearized scheme);
     otherwise ``newtonls`` with a backtracking line search. ``pc`` is a PETSc PC type name
     (``lu`` uses MUMPS in parallel and above ``MUMPS_ABOVE`` dofs, PETSc's own LU for small
-    serial systems, where it is faster). ``reuse``: the linear solve is that
-    :class:`KeptFactorisation`'s (GMRES with a factorisation of a separate matrix, kept across
-    solves). ``extra``: ``[solver.petsc]`` options, applied last (they win).
+    serial systems, where it is faster). ``reuse``: GMRES, the preconditioner built from a
+    separate matrix that the caller refreshes when it decides (the stepper's rebuild rule).
+    ``extra``: ``[solver.petsc]`` options, applied last (they win).
     """
     snes = PETSc.SNES().create(comm)
     prefix = f"mf{next(_prefix_counter)}_"
@@ -160,12 +160,12 @@ def make_snes(
     # pc_lag > 1: the factorisation is rebuilt every pc_lag-th Newton iteration (across steps),
     # GMRES then solves with the current Jacobian (MINRES needs the exact factor of a
     # symmetric operator to stay a direct solve)
-    opts[f"{prefix}ksp_type"] = "minres" if pc_lag == 1 and reuse is None else "gmres"
-    if pc_lag > 1 and reuse is None:
+    opts[f"{prefix}ksp_type"] = "minres" if pc_lag == 1 and not reuse else "gmres"
+    if pc_lag > 1 and not reuse:
         opts[f"{prefix}snes_lag_preconditioner"] = pc_lag
         opts[f"{prefix}snes_lag_preconditioner_persists"] = True
-    if reuse is not None:  # right preconditioning: the tolerance is on the true residual,
-        opts[f"{prefix}ksp_pc_side"] = "right"  # whatever the age of the factorisation
+    if reuse:  # right preconditioning: the tolerance is on the true residual, whatever the
+        opts[f"{prefix}ksp_pc_side"] = "right"  # age of the factorisation
     opts[f"{prefix}pc_type"] = pc
     if pc == "sor":
         opts[f"{prefix}pc_sor_symmetric"] = None
@@ -177,76 +177,14 @@ def make_snes(
     snes.setTolerances(rtol=rtol, atol=atol, stol=0.0, max_it=max_it)
     snes.setMaxKSPFailures(max(1, max_it))
     ksp = snes.getKSP()
-    if reuse is not None:
-        # the options configure the inner KSP; SNES's own KSP only calls it
-        inner = PETSc.KSP().create(comm)
-        inner.setOptionsPrefix(prefix)
-        reuse.inner = inner
-        ksp.setType(PETSc.KSP.Type.PYTHON)
-        ksp.setPythonContext(reuse)
-        ksp.getPC().setType(PETSc.PC.Type.NONE)
-        ksp = inner
     ksp.setTolerances(rtol=ksp_rtol, atol=0.0, max_it=ksp_max_it)
-    ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED if reuse is not None
+    ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED if reuse
                     else PETSc.KSP.NormType.PRECONDITIONED)
     ksp.setFromOptions()
     for key in list(opts.getAll()):
         if key.startswith(prefix):
             del opts[key]
     return snes
-
-
-class KeptFactorisation:
-    """The linear solve with a kept factorisation (a petsc4py KSP "python" context).
-
-    The inner KSP (GMRES, right-preconditioned: its tolerance is on the true residual) solves
-    with the current operator A and an LU factorisation of a separate matrix P, which PETSc
-    keeps while P is unchanged. ``refresh(A, P)`` (the caller's) copies A into P, so that the
-    next set-up factorises it. Rule: P is refreshed before a solve when the previous solve
-    took more than ``rebuild_its`` iterations or failed, or when :meth:`force` asked for it.
-    ``repeat_failed``: a solve that fails with a kept factorisation is repeated at once with
-    a fresh one (the linearized scheme, whose one direction is the step); the iterations of
-    both attempts are reported. Newton instead takes the capped direction into its line
-    search and refactorises for the next iteration: repeating there made every step of the
-    pennate reference fail at its full Δt (exact Newton directions from the predictor
-    diverge where the truncated ones converge; docs/benchmarks.md "Solvers").
-    """
-
-    def __init__(self, refresh, rebuild_its: int, repeat_failed: bool):
-        self.refresh = refresh
-        self.rebuild_its = rebuild_its
-        self.repeat_failed = repeat_failed
-        self.inner: PETSc.KSP | None = None
-        self.due = True
-        self.repeated = 0
-        """Solves repeated with a fresh factorisation after the kept one failed."""
-
-    def force(self) -> None:
-        """The next solve factorises the current operator."""
-        self.due = True
-
-    def solve(self, ksp, b, x) -> None:
-        A, P = ksp.getOperators()
-        inner = self.inner
-        inner.setOperators(A, P)
-        fresh = self.due
-        if fresh:
-            self.refresh(A, P)
-        inner.solve(b, x)
-        its, reason = inner.getIterationNumber(), inner.getConvergedReason()
-        if reason < 0 and not fresh and self.repeat_failed:
-            self.repeated += 1
-            self.refresh(A, P)
-            inner.solve(b, x)
-            its += inner.getIterationNumber()
-            reason = inner.getConvergedReason()
-        self.due = reason < 0 or inner.getIterationNumber() > self.rebuild_its
-        ksp.setIterationNumber(its)
-        ksp.setConvergedReason(reason)
-
-    def last_iterations(self) -> int:
-        """Iterations of the inner KSP's last solve."""
-        return self.inner.getIterationNumber()
 
 
 def effective_pc(pc: str, extra: tuple[tuple[str, str], ...]) -> str:

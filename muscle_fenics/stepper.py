@@ -55,9 +55,8 @@ from muscle_fenics.state import StepState
 
 REUSE_ABOVE = 500
 """Global dofs above which (pc_lag = 0, LU) the factorisation is reused across Newton
-iterations and steps by the rule of :class:`muscle_fenics.petsc.KeptFactorisation`; below,
-MINRES with a fresh factorisation per iteration is within 3–10 % as fast and exact in one
-iteration
+iterations and steps by the rebuild rule of :meth:`Stepper._rebuild_due`; below, MINRES with
+a fresh factorisation per iteration is within 3–10 % as fast and exact in one iteration
 (measured on the parallel muscle: 162 / 438 / 816 / 1 635 dofs, 4.25 → 3.82, 6.08 → 5.91,
 14.6 → 10.1, 59.1 → 26.4 ms per step; docs/benchmarks.md "Solvers")."""
 EASY_ITERATIONS = 5
@@ -189,7 +188,7 @@ class Stepper:
         n_dofs = V.dofmap.index_map.size_global * V.dofmap.index_map_bs
         pc_type = mp.effective_pc(options.pc_type, options.petsc)
         # pc_lag 0 (auto): above REUSE_ABOVE dofs the factorisation is reused across Newton
-        # iterations and steps and rebuilt by the measured iteration count (KeptFactorisation)
+        # iterations and steps and rebuilt by the measured iteration count (_rebuild_due)
         self.reuse = options.pc_lag == 0 and n_dofs > REUSE_ABOVE and pc_type in ("lu",
                                                                                  "cholesky")
         lag = max(options.pc_lag, 1)
@@ -197,9 +196,8 @@ class Stepper:
         self.A = self._create_matrix(mat_type)
         self.P = self._create_matrix(mat_type) if self.reuse else self.A
         self._P_ready = False
+        self._force_rebuild = False
         self.total_rebuilds = 0
-        self.kept: list[mp.KeptFactorisation] = []
-        """The kept factorisations of the solvers (one per SNES), when ``reuse``."""
         self.total_capped = 0
         if pc_type in mp.AMG:
             self.A.setNearNullSpace(mp.rigid_body_nullspace(V))
@@ -212,15 +210,10 @@ class Stepper:
         self._bc_check = u.vector.copy()
         self.f_int = self.f_int_form.create_vector()
         def solver(one_iteration: bool):
-            kept = None
-            if self.reuse:
-                kept = mp.KeptFactorisation(self._refresh_preconditioner, options.rebuild_its,
-                                             repeat_failed=one_iteration)
-                self.kept.append(kept)
             snes = mp.make_snes(
                 self.comm, one_iteration, options.newton_max_it, options.newton_rtol,
                 options.newton_atol, options.pc_type, options.ksp_max_it, options.ksp_rtol,
-                n_dofs, lag, kept, options.petsc)
+                n_dofs, lag, self.reuse, options.petsc)
             snes.setFunction(self._F, self.b)
             snes.setJacobian(self._J, self.A, self.P)
             return snes
@@ -335,8 +328,7 @@ class Stepper:
         empty = np.zeros(0)
         # the next step rebuilds a reused factorisation, here and in a run resumed from this
         # snapshot (which starts without one): both then solve with the same factors
-        for kept in self.kept:
-            kept.force()
+        self._force_rebuild = True
         last = self._last_step
         loads = self._equilibrium_loads
         f = self.accepted_internal_force
@@ -454,19 +446,27 @@ class Stepper:
         return mask
 
     def _J(self, snes, x, A, P) -> None:
-        self._assemble_jacobian(x, A)  # P is the kept factorisation's (_refresh_preconditioner)
-
-    def _refresh_preconditioner(self, A, P) -> None:
-        """P := A, the next set-up factorises it (:class:`muscle_fenics.petsc.KeptFactorisation`
-        decides when)."""
+        self._assemble_jacobian(x, A)
+        if P.handle == A.handle or not self._rebuild_due(snes):
+            return  # P untouched: PETSc keeps the factorisation of the last rebuild
         t = time.perf_counter()
         if self._P_ready:
             A.copy(P, structure=mp.SAME_NONZERO_PATTERN)
-        else:  # the first time by the same routine as A (the same pattern; x is SNES's)
-            self._assemble_jacobian(self.x, P)
+        else:
+            self._assemble_jacobian(x, P)  # the same routine: the same pattern
             self._P_ready = True
+        self._force_rebuild = False
         self.total_rebuilds += 1
         self._clock("solver", t)
+
+    def _rebuild_due(self, snes) -> bool:
+        """Reuse rule: the preconditioner is rebuilt from the current Jacobian at the first
+        solve, after a solve that took more than ``rebuild_its`` iterations or failed, and
+        when a step asks for it (a capped solve is retried with a fresh factorisation)."""
+        ksp = snes.getKSP()
+        return (self._force_rebuild or not self._P_ready
+                or ksp.getIterationNumber() > self.options.rebuild_its
+                or ksp.getConvergedReason() < 0)
 
     def _assemble_jacobian(self, x, A) -> None:
         t = time.perf_counter()
@@ -537,18 +537,23 @@ class Stepper:
         else:
             self.physics.apply_loads(loads)
         ksp = snes.getKSP()
-        # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
-        self._residual_norms.clear()
-        self.u_n.vector.copy(self.x)
-        if not linearized:
-            self.x.axpy(h, self.v_n.vector)
-        charged = sum(self.cost.values())
-        t_solve = time.perf_counter()
-        snes.solve(None, self.x)
-        inside = sum(self.cost.values()) - charged  # the callbacks' share
-        self.cost["solver"] = (self.cost.get("solver", 0.0) + time.perf_counter()
-                               - t_solve - inside)
-        lin_its = snes.getLinearSolveIterations()
+        lin_its = 0
+        for retry in range(2 if self.reuse else 1):
+            # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
+            self._residual_norms.clear()
+            self.u_n.vector.copy(self.x)
+            if not linearized:
+                self.x.axpy(h, self.v_n.vector)
+            charged = sum(self.cost.values())
+            t_solve = time.perf_counter()
+            snes.solve(None, self.x)
+            inside = sum(self.cost.values()) - charged  # the callbacks' share
+            self.cost["solver"] = (self.cost.get("solver", 0.0) + time.perf_counter()
+                                   - t_solve - inside)
+            lin_its += snes.getLinearSolveIterations()
+            if not (linearized and self.reuse and ksp.getConvergedReason() < 0 and not retry):
+                break
+            self._force_rebuild = True  # a reused factorisation did not do: a fresh one
         reason = snes.getConvergedReason()
         its = snes.getIterationNumber()
         finite = bool(np.isfinite(self.x.norm()))
