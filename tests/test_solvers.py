@@ -17,9 +17,11 @@ from mpi4py import MPI
 from muscle_fenics.scene import load_scene
 from muscle_fenics.simulation import build
 
+# Newton to 1e-10 N: on 2 ranks the residual's round-off floor is ≈ 6e-11 N on 300 hexes
+# (measured), so 1e-11 converged only by luck
 NEWTON = ["solver.scheme=\"newton\"", "solver.dt=0.005", "solver.t_end=0.04",
           "activation.ramp={t0=0.0, t1=0.04, a0=0.0, a1=0.6}", "output.fields_every=0",
-          "solver.newton_rtol=1e-11", "solver.newton_atol=1e-11"]
+          "solver.newton_rtol=1e-10", "solver.newton_atol=1e-10"]
 
 
 def _forces(scene, sets, out):
