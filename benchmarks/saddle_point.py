@@ -2,7 +2,7 @@
 
     python benchmarks/saddle_point.py --out benchmarks/results/saddle_point
                                       [--cases tetrahedra:0.006 ogrid:0.006 ...]
-                                      [--gammas 0 10 100]
+                                      [--gammas 0 10 100] [--inner-rtol 1e-2]
 
 The reference integrates Ψ_vol = K/2 (J − 1)² at one point per tetrahedron (P2/P0) or 2×2×2
 per O-grid hex, so its displacement Jacobian A is already the condensed form of a mixed
@@ -67,19 +67,10 @@ def newton_system(mesh_kind: str, h: float):
             f"activation.ramp={{t0=0.0, t1={t_end}, a0=0.0, a1=0.5}}",
             "output.fields_every=0", "solver.scheme=\"newton\""]
     sim = build(load_scene(SCENE, sets))
-    st = sim.stepper
     for k in range(STEPS):
-        st.advance(k * DT, (k + 1) * DT)
-    st.dt.value = DT
-    st.t_new = t_end + DT
-    st.physics.update(st.t_new)
-    st.u_n.vector.copy(st.x)
-    st.x.axpy(DT, st.v_n.vector)
-    st._F(st.snes, st.x, st.b)
-    st._assemble_jacobian(st.x, st.A)
-    r = st.b.copy()
-    r.scale(-1.0)
-    return sim, st.A, r
+        sim.stepper.advance(k * DT, (k + 1) * DT)
+    A, r = sim.stepper.first_newton_system(t_end + DT, DT)
+    return sim, A, r
 
 
 def blocks(sim, A, gamma_ratio: float, h: float):
@@ -97,11 +88,10 @@ def blocks(sim, A, gamma_ratio: float, h: float):
     gamma = gamma_ratio * mu
     d = K - gamma
     s = dolfinx.fem.Constant(mesh, float(sim.muscle.laws["muscle"].shear_modulus) / h)
-    F = ufl.Identity(3) + ufl.grad(u)
-    J = ufl.det(F)
+    J = ufl.det(ufl.Identity(3) + ufl.grad(u))
 
-    def dJ(w):
-        return J * ufl.tr(ufl.inv(F) * ufl.grad(w))
+    def dJ(w):  # the derivative of J at u in direction w
+        return ufl.derivative(J, u, w)
 
     Q = dolfinx.fem.FunctionSpace(mesh, ufl.FiniteElement(
         "Quadrature", mesh.ufl_cell(), degree=q.volumetric_degree, quad_scheme="default"))
@@ -206,7 +196,7 @@ def fieldsplit(A, r, x_lu, A00, Bt, B, C, S, inner: str, inner_rtol: float = 1e-
             "error_vs_lu": err.norm() / x_lu.norm(), "condensed_residual": res.norm() / r.norm()}
 
 
-def case(mesh_kind: str, h: float, gammas=GAMMAS) -> dict:
+def case(mesh_kind: str, h: float, gammas=GAMMAS, inner_rtol: float = 1e-2) -> dict:
     sim, A, r = newton_system(mesh_kind, h)
     x_lu, t_lu = lu(A, r)
     row = {"mesh": mesh_kind, "cell_size_m": h, "dofs": sim.n_dofs, "lu_s": t_lu,
@@ -216,7 +206,7 @@ def case(mesh_kind: str, h: float, gammas=GAMMAS) -> dict:
         row["pressure_dofs"] = C.getSize()[0]
         entry = {"gamma_over_mu": g, "elimination_error": elimination_error(A, A00, Bt, B, C)}
         for inner in ("lu", "gamg"):
-            entry[inner] = fieldsplit(A, r, x_lu, A00, Bt, B, C, S, inner)
+            entry[inner] = fieldsplit(A, r, x_lu, A00, Bt, B, C, S, inner, inner_rtol)
         row["splits"].append(entry)
         print(json.dumps({"mesh": mesh_kind, "h": h, **entry}), flush=True)
     return row
@@ -229,11 +219,13 @@ def main() -> None:
     ap.add_argument("--cases", nargs="+",
                     default=["tetrahedra:0.006", "tetrahedra:0.004", "ogrid:0.006"])
     ap.add_argument("--gammas", type=float, nargs="+", default=list(GAMMAS))
+    ap.add_argument("--inner-rtol", type=float, default=1e-2,
+                    help="tolerance of the GMRES + GAMG displacement solves")
     args = ap.parse_args()
     path = args.out / "saddle_point.json"
     for c in args.cases:
         kind, h = c.split(":")
-        row = case(kind, float(h), tuple(args.gammas))
+        row = case(kind, float(h), tuple(args.gammas), args.inner_rtol)
         if MPI.COMM_WORLD.rank == 0:  # kept as each case ends, merged with the stored ones
             args.out.mkdir(parents=True, exist_ok=True)
             rows = json.loads(path.read_text()) if path.exists() else []

@@ -523,12 +523,8 @@ class Stepper:
             return True, "", its + its_n, lin + lin_n
         return False, f"{why}; Newton fallback: {why_newton}", its + its_n, lin + lin_n
 
-    def _attempt(self, t: float, h: float, snes=None, loads=None
-                 ) -> tuple[bool, str, int, int]:
-        """One solve of the step to t with Δt = h by ``snes`` (default: the scheme's), with
-        the physics' data at t (or the given load vector: continuation)."""
-        snes = snes or self.snes
-        linearized = snes is self.snes and self.options.scheme == Scheme.LINEARIZED
+    def _set_step(self, t: float, h: float, loads=None) -> None:
+        """Δt = h, the step's time t and the physics' data at t (or the given load vector)."""
         self.dt.value = h
         self.t_new = t
         self._version += 1
@@ -536,14 +532,39 @@ class Stepper:
             self.physics.update(t)
         else:
             self.physics.apply_loads(loads)
+
+    def _predict(self, h: float, linearized: bool) -> None:
+        """x := the predictor u_n + h v_n (the secant of the last step; u_n from rest), or u_n
+        for the linearized scheme."""
+        self._residual_norms.clear()
+        self.u_n.vector.copy(self.x)
+        if not linearized:
+            self.x.axpy(h, self.v_n.vector)
+
+    def first_newton_system(self, t: float, h: float):
+        """(A, r): the Jacobian and the right-hand side −F of the first Newton iteration of
+        the step to t with Δt = h from the last accepted state (``newton``'s predictor),
+        assembled, not solved; for studies of the linear solver
+        (benchmarks/saddle_point.py)."""
+        self._set_step(t, h)
+        self._predict(h, False)
+        self._F(self.snes, self.x, self.b)
+        self._assemble_jacobian(self.x, self.A)
+        r = self.b.copy()
+        r.scale(-1.0)
+        return self.A, r
+
+    def _attempt(self, t: float, h: float, snes=None, loads=None
+                 ) -> tuple[bool, str, int, int]:
+        """One solve of the step to t with Δt = h by ``snes`` (default: the scheme's), with
+        the physics' data at t (or the given load vector: continuation)."""
+        snes = snes or self.snes
+        linearized = snes is self.snes and self.options.scheme == Scheme.LINEARIZED
+        self._set_step(t, h, loads)
         ksp = snes.getKSP()
         lin_its = 0
         for retry in range(2 if self.reuse else 1):
-            # predictor: u_n + h v_n (the secant of the last step; u_n from rest)
-            self._residual_norms.clear()
-            self.u_n.vector.copy(self.x)
-            if not linearized:
-                self.x.axpy(h, self.v_n.vector)
+            self._predict(h, linearized)
             charged = sum(self.cost.values())
             t_solve = time.perf_counter()
             snes.solve(None, self.x)
