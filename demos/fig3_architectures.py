@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from muscle_fenics.describe import plan
 from muscle_fenics.scene import load_scene
 from muscle_fenics.simulation import build
 from muscle_fenics.wire import run_wire
@@ -51,10 +52,11 @@ def run_all(out: Path, sets, grids, overrides):
     for set_name in sets:
         folder = SETS[set_name]
         for arch in ARCHITECTURES:
-            scene = load_scene(folder / f"{arch}.toml", overrides + ["output.fields_every=0"])
+            scene = load_scene(folder / f"{arch}.toml",
+                               overrides + ["output.fields_every=0", "model.kind=wire"])
             key = f"{set_name}_{arch}"
             wire_dir = out / f"{key}_wire"
-            summaries[f"{key}_wire"] = run_wire(scene, wire_dir, comm)
+            summaries[f"{key}_wire"] = run_wire(plan(scene), wire_dir, comm)
             curves[f"{key}_wire"] = read_forces(wire_dir / "forces.csv")
             for name, cells in grids:
                 sim = build(load_scene(folder / f"{arch}.toml", overrides + [

@@ -267,9 +267,10 @@ def _main(argv: list[str] | None) -> int:
         if scene.model.kind == ModelKind.WIRE:
             from mpi4py import MPI
 
+            from muscle_fenics.describe import plan
             from muscle_fenics.wire import run_wire
 
-            summary = run_wire(scene, args.out, MPI.COMM_WORLD)
+            summary = run_wire(plan(scene), args.out, MPI.COMM_WORLD)
             if not args.quiet and MPI.COMM_WORLD.rank == 0:
                 print(f"ok: wire model, peak force {summary['peak_tendon_force_N']:.6g} N; "
                       f"results in {args.out}/")

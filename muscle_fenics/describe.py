@@ -21,6 +21,7 @@ from muscle_fenics import architecture as arch
 from muscle_fenics import emg
 from muscle_fenics.hill import HillLaw
 from muscle_fenics.membrane import MembraneLaw, TriangleMesh, merge
+from muscle_fenics.mtu import MuscleTendonUnit, WireTendon
 from muscle_fenics.muscle import (
     AreaLoad,
     FiberModel,
@@ -54,6 +55,7 @@ from muscle_fenics.surface import (
     mesh_cells,
     read_mesh_file,
 )
+from muscle_fenics.tendon import Tendon, matrix_youngs_modulus, spring_cross_section
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,8 @@ class Plan:
     checkpoint_every: int = 0
     digest: str = ""
     """sha256 of the translated scene: a resumed run must be the same run."""
+    wire: MuscleTendonUnit | None = None
+    """The 1D muscle–tendon unit (``model.kind = "wire"`` only)."""
 
 
 SPAN = (1e-3, 10.0)
@@ -390,23 +394,13 @@ def describe_muscle(scene: Scene) -> Muscle:
         scene.tendon_springs.enabled and scene.tendon_springs.file is None) or (
         scene.membrane.enabled and scene.membrane.file is None)
     morph = make_morph(scene, surface) if templates and not box else None
-    fibers = springs = membrane = None
+    fibers = membrane = None
     if scene.fibers.architecture is not None:
         fibers = fiber_model(scene, surface, morph)
+    laws = {"muscle": scene.materials.muscle.law(), "tendon": scene.materials.tendon.law()}
+    springs, tendon_area = None, 0.0
     if scene.tendon_springs.enabled:
-        ts = scene.tendon_springs
-        if ts.file is not None:
-            lines = read_polylines(scene, "tendon_springs.file", ts.file, ts.segments)
-            springs = SpringModel(lines, ts.youngs_modulus, ts.cross_section)
-        else:
-            if g.kind != GeometryKind.BOX and g.tendon_length <= 0:
-                raise SceneError("tendon_springs.enabled", True,
-                                 "geometry.tendon_length = 0 leaves no tendon for the springs "
-                                 "to stiffen: disable them or give tendon_springs.file")
-            lines, area = tendon_springs(surface, morph, g.tendon_length, ts.n_springs,
-                                         ts.segments)
-            springs = SpringModel(lines, ts.youngs_modulus,
-                                  ts.cross_section or area / ts.n_springs)
+        springs, tendon_area = spring_model(scene, surface, morph, fibers, laws["tendon"])
     if scene.membrane.enabled:
         membrane = membrane_model(scene, morph)
     planes = None
@@ -417,10 +411,47 @@ def describe_muscle(scene: Scene) -> Muscle:
         ends = sorted((load_surface(scene.resolve(f), g.scale).bounds for f in g.tendon_files),
                       key=lambda b: b[0][0])
         planes = (float(ends[0][1][0]), float(ends[1][0][0]))
-    laws = {"muscle": scene.materials.muscle.law(), "tendon": scene.materials.tendon.law()}
+    tendon = None
+    if planes is not None and (springs is not None or morph is not None):
+        lo, hi = surface.bounds
+        if springs is None or tendon_area == 0.0 and morph is not None:
+            tendon_area = np.pi * float(morph.radius(0.5 * (lo[0] + planes[0]))) ** 2
+        k_springs = 0.0 if springs is None else (
+            springs.youngs_modulus * springs.cross_section * springs.springs.n_fibers / 2)
+        k_matrix = matrix_youngs_modulus(laws["tendon"].shear_modulus) * tendon_area
+        tendon = Tendon((float(planes[0] - lo[0]), float(hi[0] - planes[1])),
+                        k_springs + k_matrix, k_springs, k_matrix)
     return Muscle(surface, tissue_classifier(scene, surface), laws, scene.materials.density,
                   supports(scene, surface), make_activation(scene), morph, fibers, springs,
-                  membrane, box, planes, g.kind == GeometryKind.MUSCLE)
+                  membrane, box, planes, tendon, g.kind == GeometryKind.MUSCLE)
+
+
+def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | None,
+                 tendon_law) -> tuple[SpringModel, float]:
+    """The tendon springs and the cross-section of one tendon (m², 0 for springs from a
+    file). With ``tendon_springs.strain_at_max_force`` = ε0 > 0 the springs of each tendon
+    share the cross-section that stretches it (springs and matrix) by ε0 at the fibers' F0
+    (:mod:`muscle_fenics.tendon`)."""
+    ts, g = scene.tendon_springs, scene.geometry
+    if ts.file is not None:
+        lines = read_polylines(scene, "tendon_springs.file", ts.file, ts.segments)
+        return SpringModel(lines, ts.youngs_modulus, ts.cross_section), 0.0
+    if g.kind != GeometryKind.BOX and g.tendon_length <= 0:
+        raise SceneError("tendon_springs.enabled", True,
+                         "geometry.tendon_length = 0 leaves no tendon for the springs "
+                         "to stiffen: disable them or give tendon_springs.file")
+    lines, area = tendon_springs(surface, morph, g.tendon_length, ts.n_springs, ts.segments)
+    per_spring = ts.cross_section or area / ts.n_springs
+    if ts.strain_at_max_force > 0:
+        try:
+            total = spring_cross_section(
+                fibers.F0 if fibers is not None else 0.0, ts.strain_at_max_force,
+                ts.youngs_modulus, matrix_youngs_modulus(tendon_law.shear_modulus), area)
+        except ValueError as exc:
+            raise SceneError("tendon_springs.strain_at_max_force", ts.strain_at_max_force,
+                             str(exc)) from None
+        per_spring = total / ts.n_springs
+    return SpringModel(lines, ts.youngs_modulus, per_spring), area
 
 
 def solver_options(scene: Scene) -> SolverOptions:
@@ -456,11 +487,49 @@ def grid_options(scene: Scene) -> GridOptions:
 def plan(scene: Scene) -> Plan:
     """The :class:`Plan` of ``scene``."""
     r = scene.reference
-    return Plan(describe_muscle(scene), scene.model.kind, grid_options(scene),
+    muscle = describe_muscle(scene)
+    wire = wire_unit(scene, muscle) if scene.model.kind == ModelKind.WIRE else None
+    return Plan(muscle, scene.model.kind, grid_options(scene),
                 ReferenceOptions(r.cell_size, r.degree, r.mesh), solver_options(scene),
                 scene.solver.dt, scene.solver.t_end, scene.output.fields_every,
                 str(scene.path) if scene.path else None, scene.output.checkpoint_every,
-                scene_digest(scene))
+                scene_digest(scene), wire)
+
+
+def rest_fiber_geometry(fibers: arch.FiberSet) -> tuple[float, float]:
+    """(l_m0, α0): the fibers' mean arc length and the pennation angle whose cosine is the
+    mean over the fibers of |Δx| / |chord| (the chord from a fiber's first point to its
+    last), the line of action along x."""
+    pts = fibers.points.reshape(fibers.n_fibers, fibers.segments_per_fiber + 1, 3)
+    arc = np.sum(np.linalg.norm(np.diff(pts, axis=1), axis=2), axis=1)
+    chord = pts[:, -1] - pts[:, 0]
+    cos = np.abs(chord[:, 0]) / np.linalg.norm(chord, axis=1)
+    return float(np.mean(arc)), float(np.arccos(min(float(np.mean(cos)), 1.0)))
+
+
+def wire_unit(scene: Scene, muscle: Muscle) -> MuscleTendonUnit:
+    """The scene's muscle as a 1D equilibrium muscle–tendon unit (muscle_fenics/mtu.py): its
+    fibers' F0, law, mean length and pennation at rest, the tip-to-tip path, and the scene's
+    own tendon (springs and matrix) or a rigid one."""
+    fm = muscle.fibers
+    if fm is None:
+        raise SceneError("model.kind", "wire", "the wire is a fiber model: set "
+                         "fibers.architecture")
+    l_m0, alpha0 = rest_fiber_geometry(fm.fibers)
+    lo, hi = muscle.surface.bounds
+    stiffness = None
+    if scene.wire.tendon == WireTendon.SCENE:
+        if muscle.tendon is None:
+            raise SceneError("wire.tendon", "scene", "the scene has no tendon (give "
+                             "geometry.tendon_length or tendon files); set wire.tendon = "
+                             "'rigid'")
+        stiffness = muscle.tendon.stiffness / muscle.tendon.slack_length
+    try:
+        return MuscleTendonUnit(fm.law, fm.F0, l_m0 / fm.rest_stretch, l_m0, alpha0,
+                                float(hi[0] - lo[0]), stiffness, scene.wire.fiber_damping)
+    except ValueError as exc:
+        raise SceneError("model.kind", "wire", f"the fibers give no muscle–tendon unit "
+                         f"({exc})") from None
 
 
 def scene_digest(scene: Scene) -> str:

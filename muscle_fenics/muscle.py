@@ -30,6 +30,7 @@ from muscle_fenics.hill import HillLaw
 from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.membrane import MembraneLaw, TriangleMesh
 from muscle_fenics.surface import Surface, vertex_areas
+from muscle_fenics.tendon import Tendon
 
 
 class BoundaryKind(str, enum.Enum):
@@ -188,6 +189,8 @@ class Muscle:
     """A box specimen (the lattice is laid on it; roller/clamped supports)."""
     tendon_planes: tuple[float, float] | None = None
     """The x positions of the tendon–belly junctions (None: no tendons)."""
+    tendon: Tendon | None = None
+    """Both tendons as series-elastic elements (springs and matrix; None: no springs)."""
     revolution: bool = False
     """The surface is the body of revolution of ``morph.radius`` (the generated typical
     muscle): a structured mesh of the morph conforms to it."""

@@ -29,6 +29,7 @@ from muscle_fenics.emg import Dynamics
 from muscle_fenics.hill import ForceLength, ForceVelocity
 from muscle_fenics.materials import MUSCLE, TENDON, MatrixLaw
 from muscle_fenics.membrane import MembraneForm
+from muscle_fenics.mtu import WireTendon
 from muscle_fenics.muscle import BoundaryKind, LoadKind
 from muscle_fenics.options import (
     ModelKind,
@@ -104,6 +105,10 @@ def _at_least(n):
 
 def _all_positive(v):
     return None if all(x > 0 for x in v) else "every entry must be > 0"
+
+
+def _strain_at_max_force(v):
+    return None if v == 0 or 0.005 <= v <= 0.3 else "must be 0 (off) or in [0.005, 0.3]"
 
 
 def _between(lo, hi, why=""):
@@ -267,6 +272,18 @@ class ModelSection:
 
 
 @dataclass(frozen=True, slots=True)
+class WireSection:
+    """The 1D equilibrium muscle–tendon unit (``model.kind = "wire"``, muscle_fenics/mtu.py)."""
+
+    tendon: WireTendon = _key(
+        WireTendon.SCENE, "scene (linear, the scene's tendon stiffness: springs and matrix) | "
+        "rigid")
+    fiber_damping: float = _key(
+        0.0, "β: a damping force β F0 λ̇/Vvm beside the Hill force (Millard's damped model; "
+        "0: none)", lambda v: None if 0 <= v <= 10 else "must be in [0, 10]")
+
+
+@dataclass(frozen=True, slots=True)
 class ReferenceSection:
     cell_size: float = _key(
         0.006, "cell size of the reference mesh, m (the O-grid at 6 mm: 4 cells across the "
@@ -326,10 +343,15 @@ class FibersSection:
 @dataclass(frozen=True, slots=True)
 class TendonSpringsSection:
     enabled: bool = _key(False, "embed linear springs along the fiber paths in the tendons")
-    youngs_modulus: float = _key(200e3, "Pa (the paper: 200 kPa)", _positive)
+    youngs_modulus: float = _key(
+        1.2e9, "Pa (human tendon, Maganaris & Paul 1999; the paper's: 200e3)", _positive)
+    strain_at_max_force: float = _key(
+        0.049, "tendon strain at the fibers' F0 (OpenSim's 0.049; humans 0.02-0.06): the "
+        "springs get the cross-section that, with the tendon matrix, stretches each tendon "
+        "this much at F0 (0: give tendon_springs.cross_section)", _strain_at_max_force)
     cross_section: float = _key(
-        0.0, "m² per spring (0: the tendon cross-section shared by the springs)",
-        _non_negative,
+        0.0, "m² per spring, with strain_at_max_force = 0 (0 too: the tendon's cross-section "
+        "shared by the springs, the paper's)", _non_negative,
     )
     n_springs: int = _key(24, "springs per tendon", _between(1, 10_000))
     segments: int = _key(4, "segments per spring", _between(1, 10_000))
@@ -485,6 +507,7 @@ class Scene:
     geometry: GeometrySection = _key(GeometrySection(), "[geometry]")
     model: ModelSection = _key(ModelSection(), "[model]")
     reference: ReferenceSection = _key(ReferenceSection(), "[reference]")
+    wire: WireSection = _key(WireSection(), "[wire]")
     grid: GridSection = _key(GridSection(), "[grid]")
     materials: MaterialsSection = _key(MaterialsSection(), "[materials]")
     boundary: BoundarySection = _key(BoundarySection(), "[boundary]")
@@ -684,9 +707,19 @@ def _cross_checks(scene: Scene) -> None:
                          "the reference's continuum fibers come from the architecture's "
                          "template; a fiber file runs on the embedded model")
     ts = scene.tendon_springs
+    if ts.enabled and ts.cross_section > 0 and ts.strain_at_max_force > 0:
+        raise SceneError("tendon_springs.cross_section", ts.cross_section,
+                         "conflicts with tendon_springs.strain_at_max_force = "
+                         f"{ts.strain_at_max_force:g} (which derives the cross-section from "
+                         "F0): set one of them to 0")
     if ts.file is not None and ts.enabled and ts.cross_section == 0:
         raise SceneError("tendon_springs.cross_section", 0.0,
-                         "springs from a file need their cross-section (m²)")
+                         "springs from a file need their cross-section (m²) and "
+                         "tendon_springs.strain_at_max_force = 0")
+    if ts.enabled and ts.strain_at_max_force > 0 and scene.fibers.architecture is None:
+        raise SceneError("tendon_springs.strain_at_max_force", ts.strain_at_max_force,
+                         "derives the tendon from the fibers' F0, and the scene has no "
+                         "fibers: set it to 0 and give tendon_springs.cross_section")
     if b.ends_file is not None and scene.boundary_kind != BoundaryKind.FIXED_ENDS:
         raise SceneError("boundary.ends_file", b.ends_file, "is for fixed_ends")
     act = scene.activation

@@ -1,59 +1,73 @@
-"""The classical 1D Hill wire: one line of action from origin to insertion (no FEM).
+"""The 1D wire: the scene's muscle as an equilibrium Hill muscle–tendon unit (no FEM).
 
-The same Hill law and the same F0 as the volumetric model's fibers act along the straight line
-between the tendon tips, of length L(t); with both ends fixed L = L0, so λ = 1, λ̇ = 0 and
-
-    F(t) = a(t) · fl(1) · fv(0) · F0 = a(t) F0.
-
-This is the reference the paper compares its multi-fiber models against (its Fig. 3).
+The unit (muscle_fenics/mtu.py) has the volumetric model's Hill law and F0, the fibers' mean
+length and pennation at rest, the tip-to-tip path of the held ends and, by default, the
+scene's own tendon (``wire.tendon = "scene"``: the springs and the tendon matrix, the
+stiffness of muscle_fenics/tendon.py); ``wire.tendon = "rigid"`` gives the classical
+F = a fl(λ0) F0 cos α0 of an isometric rigid-tendon wire. Writes forces.csv (the volumetric
+runs' columns), wire.csv (fiber length, pennation, fiber force, fiber stretch rate and the
+equilibrium residual per step) and summary.json.
 """
 
 from __future__ import annotations
 
+import csv
 import time
 from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.describe import plan
+from muscle_fenics.describe import Plan
+from muscle_fenics.mtu import integrate
 from muscle_fenics.output import ForcesWriter, write_summary
-from muscle_fenics.scene import Scene
+
+WIRE_COLUMNS = ("time_s", "activation", "fiber_length_m", "pennation_deg", "fiber_force_N",
+                "fiber_stretch_rate_per_s", "tendon_force_N", "residual_N")
 
 
-def run_wire(scene: Scene, out: Path, comm) -> dict:
-    """Write forces.csv and summary.json of the wire model of ``scene``."""
+def run_wire(plan: Plan, out: Path, comm) -> dict:
+    """Write forces.csv, wire.csv and summary.json of the wire model of ``plan``."""
     t0 = time.perf_counter()
     out = Path(out)
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     comm.barrier()
-    p = plan(scene)
-    fm = p.muscle.fibers
-    law, activation = fm.law, p.muscle.activation
-    lo, hi = p.muscle.surface.bounds
-    L0 = float(hi[0] - lo[0])
-    n = max(1, round(scene.solver.t_end / scene.solver.dt))
-    times = np.linspace(0.0, scene.solver.t_end, n + 1)[1:]
+    unit, fm, activation = plan.wire, plan.muscle.fibers, plan.muscle.activation
+    n = max(1, round(plan.t_end / plan.dt))
+    dt = plan.t_end / n
+    states = integrate(unit, activation, np.linspace(0.0, plan.t_end, n + 1))
     writer = ForcesWriter(out / "forces.csv", comm)
-    peak = final = 0.0
-    for t in times:
-        a = activation(t)
-        L, L_rate = L0, 0.0  # both ends fixed: isometric
-        F = float(law.force(a, np.array([L / L0]), np.array([L_rate / L0]), fm.F0)[0][0])
-        writer.row({"time_s": float(t), "activation": a, "tendon_force_N": F,
-                    "origin_force_N": F, "newton_iterations": 0, "ksp_iterations": 0,
-                    "dt_s": scene.solver.dt, "substeps": 1})
-        final, peak = F, max(peak, abs(F))
+    for s in states:
+        writer.row({"time_s": s.t, "activation": s.activation, "tendon_force_N": s.tendon_force,
+                    "origin_force_N": s.tendon_force, "newton_iterations": 0,
+                    "ksp_iterations": 0, "dt_s": dt, "substeps": 1})
     writer.close()
+    if comm.rank == 0:
+        with open(out / "wire.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(WIRE_COLUMNS)
+            for s in states:
+                w.writerow([f"{v:.12g}" for v in (
+                    s.t, s.activation, s.fiber_length, np.degrees(s.pennation), s.fiber_force,
+                    s.fiber_rate, s.tendon_force, s.residual)])
     wall = time.perf_counter() - t0
+    forces = np.array([s.tendon_force for s in states])
     summary = {
-        "scene": str(scene.path) if scene.path else None, "models": ["wire"],
-        "n_cells": 0, "n_dofs": 0, "n_steps": n, "wall_s": wall,
+        "scene": plan.source, "models": ["wire"],
+        "n_cells": 0, "n_dofs": 0, "n_steps": n, "wall_s": wall, "dt_s": dt,
+        "requested_dt_s": plan.dt,
         "steps_per_s": n / wall if wall > 0 else 0.0, "newton_iterations": 0,
-        "ksp_iterations": 0, "final_tendon_force_N": final, "peak_tendon_force_N": peak,
+        "ksp_iterations": 0, "final_tendon_force_N": float(forces[-1]),
+        "peak_tendon_force_N": float(np.max(np.abs(forces))),
         "status": "ok", "message": "completed", "architecture": fm.architecture.value,
         "n_fibers": fm.n_fibers, "n_segments": 1, "F0_N": fm.F0,
-        "insertion_area_m2": fm.insertion_area, "line_of_action_m": L0,
+        "insertion_area_m2": fm.insertion_area, "path_length_m": unit.path_length,
+        "optimal_fiber_length_m": unit.optimal_length,
+        "rest_pennation_deg": float(np.degrees(unit.rest_pennation)),
+        "tendon_slack_length_m": unit.tendon_slack_length,
+        "tendon_stiffness_N_per_m": unit.tendon_stiffness,
+        "tendon": "rigid" if unit.tendon_stiffness is None else "scene",
+        "max_abs_residual_N": float(max(abs(s.residual) for s in states)),
         "activation": activation.describe(),
     }
     write_summary(out / "summary.json", summary, comm)

@@ -132,9 +132,15 @@ def test_fiber_scene_end_to_end(tmp_path):
 @pytest.mark.skip_in_parallel
 def test_wire_model_cli(tmp_path):
     summary = _run("bipennate.toml", tmp_path / "wire", "model.kind=wire",
-                   "activation.constant=0.6")
+                   "activation.constant=0.6", "wire.tendon=rigid")
     assert summary["models"] == ["wire"]
-    assert summary["peak_tendon_force_N"] == pytest.approx(0.6 * 1000.0)
+    cos = np.cos(np.radians(summary["rest_pennation_deg"]))
+    assert summary["peak_tendon_force_N"] == pytest.approx(0.6 * 1000.0 * cos)
+    assert 0.8 < cos < 0.95  # the bipennate template's fibers at ≈ 26° to the line of action
+    elastic = _run("bipennate.toml", tmp_path / "elastic", "model.kind=wire",
+                   "activation.constant=0.6")
+    assert elastic["max_abs_residual_N"] < 1e-8 * 1000.0
+    assert (tmp_path / "elastic" / "wire.csv").is_file()
 
 
 @pytest.mark.skip_in_parallel
