@@ -24,7 +24,7 @@ EZC3D := ezc3d==1.7.2
 MPIRUN := mpirun --allow-run-as-root --oversubscribe -n 2
 DEMO_OUT := results/demo
 
-.PHONY: setup demo test lint test-serial test-mpi bench clean
+.PHONY: setup demo test lint test-serial test-mpi bench opensim clean
 
 setup: $(STAMP)
 
@@ -67,5 +67,13 @@ test: lint test-serial test-mpi
 bench: setup
 	@$(PY) benchmarks/run.py --out benchmarks/results
 
+# optional: OpenSim's wheel in a venv of its own (it brings numpy 2, which must never reach the
+# project's interpreter), then the wire against Millard's and Thelen's muscles
+OPENSIM := opensim==4.6
+opensim: setup
+	@[ -x .venv-opensim/bin/python ] || $(SYSPY) -m venv .venv-opensim
+	@.venv-opensim/bin/python -m pip install -q $(OPENSIM)
+	@$(PY) benchmarks/opensim_compare.py --out docs/opensim
+
 clean:
-	rm -rf $(VENV) results .pytest_cache .ruff_cache *.egg-info
+	rm -rf $(VENV) .venv-opensim results .pytest_cache .ruff_cache *.egg-info

@@ -2,7 +2,8 @@
 references, for the three shipped architectures.
 
     python benchmarks/verification.py --out docs [--arch parallel pennate bipennate]
-                                      [--report] [--quick]
+                                      [--report] [--quick] [--ogrid-sizes H ...]
+                                      [--tet-sizes H ...]
 
 Protocol (every model, muscle_fenics/bench.py): the shipped scene, both tendon ends fixed,
 isometric, activation ramped 0 → 0.5 in 0.1 s and held to 0.2 s, ``newton``, Δt = 5 ms (40
@@ -39,20 +40,20 @@ GRIDS = (18, 30, 80, 608)
 QUICK = {"ogrid": (0.0145,), "tetrahedra": (0.014,), "grids": (18,), "end": 0.02}
 
 
-def _cases(quick: bool):
+def _cases(quick: bool, ogrid=OGRID_SIZES, tets=TET_SIZES):
     if quick:
         refs = [("ogrid", h) for h in QUICK["ogrid"]] + [("tetrahedra", h)
                                                          for h in QUICK["tetrahedra"]]
         return refs, QUICK["grids"], [f"solver.t_end={QUICK['end']}"]
-    return ([("ogrid", h) for h in OGRID_SIZES] + [("tetrahedra", h) for h in TET_SIZES],
-            GRIDS, [])
+    return ([("ogrid", h) for h in ogrid] + [("tetrahedra", h) for h in tets], GRIDS, [])
 
 
-def run(out: Path, arch: str, quick: bool, rerun: bool, only: str | None = None) -> dict:
+def run(out: Path, arch: str, quick: bool, rerun: bool, only: str | None = None,
+        ogrid=OGRID_SIZES, tets=TET_SIZES) -> dict:
     path = out / f"verification_{arch}.json"
     stored = json.loads(path.read_text()) if path.exists() and not rerun else {}
     runs = stored.get("runs", {})
-    refs, grids, end = _cases(quick)
+    refs, grids, end = _cases(quick, ogrid, tets)
     if only == "embedded":
         refs = [(m, h) for m, h in refs if f"reference {m} {1e3 * h:g} mm" in runs]
     if only == "references":
@@ -158,11 +159,16 @@ def main():
     parser.add_argument("--only", choices=["references", "embedded"], default=None)
     parser.add_argument("--quick", action="store_true",
                         help="smoke run: coarse references, one grid, 4 steps")
+    parser.add_argument("--ogrid-sizes", type=float, nargs="+", default=list(OGRID_SIZES),
+                        help="O-grid reference cell sizes, m")
+    parser.add_argument("--tet-sizes", type=float, nargs="*", default=list(TET_SIZES),
+                        help="gmsh-tetrahedra reference cell sizes, m (none: skip them)")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.report:
         for arch in args.arch:
-            run(args.out, arch, args.quick, args.rerun, args.only)
+            run(args.out, arch, args.quick, args.rerun, args.only, tuple(args.ogrid_sizes),
+                tuple(args.tet_sizes))
     results = {a: json.loads((args.out / f"verification_{a}.json").read_text())["runs"]
                for a in ("parallel", "pennate", "bipennate")
                if (args.out / f"verification_{a}.json").exists()}

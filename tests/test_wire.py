@@ -10,7 +10,7 @@ from conftest import SCENES
 from scipy.optimize import brentq
 
 from muscle_fenics.describe import plan
-from muscle_fenics.hill import ForceLength, ForceVelocity, HillLaw
+from muscle_fenics.hill import ForceLength, HillLaw
 from muscle_fenics.mtu import MuscleTendonUnit, integrate
 from muscle_fenics.scene import SceneError, load_scene
 from muscle_fenics.tendon import matrix_youngs_modulus, spring_cross_section
