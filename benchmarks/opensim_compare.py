@@ -5,7 +5,8 @@
 
 One muscle, both path points on the ground (fixed ends), driven by the shipped scene's
 activation (the EMG burst; OpenSim: a prescribed excitation, Millard's activation dynamics
-ignored so that activation = excitation; Thelen's cannot be, its time constants are 1 ms), with the wire's parameters: F0, optimal fiber length,
+ignored so that activation = excitation; Thelen's cannot be, its time constants are 1 ms),
+with the wire's parameters: F0, optimal fiber length,
 tendon slack length, pennation at optimal length, Vmax = Vvm = 10 l_opt/s, fiber damping 0.1
 (Millard's default; our wire gets the same damping force β F0 λ̇/Vvm), an activation floor of
 0.01 on both sides (OpenSim's Millard keeps its activation model's 0.01 floor even with
@@ -79,7 +80,7 @@ def opensim_side(job: dict) -> dict:
         controller = osim.PrescribedController()
         controller.addActuator(m)
         fn = osim.PiecewiseLinearFunction()
-        for t, a in zip(times, acts):
+        for t, a in zip(times, acts, strict=True):
             fn.addPoint(float(t), float(max(a, 0.0)))
         controller.prescribeControlForActuator("muscle", fn)
         model.addController(controller)
@@ -234,7 +235,7 @@ def write_outputs(results: list[dict], out: Path) -> None:
             f"{100 * d['ours vs opensim_thelen']['max_abs_over_F0']:.2f} % |")
     (out / "opensim_compare.md").write_text("\n".join(lines) + "\n")
     fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 3.8), squeeze=False)
-    for ax, r in zip(axes[0], results):
+    for ax, r in zip(axes[0], results, strict=True):
         t = np.array(r["times"])
         for key, style in (("ours", "-"), ("ours_millard_curves", "--"),
                            ("opensim_millard", ":"), ("opensim_thelen", "-.")):

@@ -15,6 +15,9 @@ end:
   the tendon bends: the pennate sheets pull it off its axis);
 - the insertion force F, F / F0 (F0: the muscle's maximal isometric force, the fibers' sum)
   and the nominal tendon stress F / A_springs where the springs' cross-section is known;
+- the force-transmission efficiency F / Σ_i T_i cos α_i: the tendon force over what the fibers
+  pull along the line of action (T_i: fiber i's mean segment tension, a fl fv F0,i; α_i: the
+  angle of its current chord to x);
 
 Human tendons stretch 2–6 % at maximal force (Maganaris & Paul 1999, J Physiol 521:307);
 OpenSim's default tendon strain at F0 is 0.049. Writes DIR/tendon_strain.json (merged with
@@ -62,7 +65,17 @@ def measure(scene_path: Path, overrides: list[str]) -> dict:
     u_i = probe(sim.u, junction_points(x_i, r_t))[:, 0]
     L_o, L_i = x_o - lo[0], hi[0] - x_i
     spring_strain = {"origin": None, "insertion": None}
+    along = None
     for term in sim.stepper.physics.vector_terms:
+        if term.name == "fibers":
+            # Σ_i T_i cos α_i: each fiber's mean segment tension times the cosine of its
+            # current chord to the line of action (what the fibers put on it)
+            f = term.fibers
+            x = term.lines.positions(sim.u.x.array).reshape(f.n_fibers, -1, 3)
+            chord = x[:, -1] - x[:, 0]
+            cos = np.abs(chord[:, 0]) / np.linalg.norm(chord, axis=1)
+            T = term.last_tension.reshape(f.n_fibers, -1).mean(axis=1)
+            along = float(np.sum(T * cos))
         if term.name == "tendon_springs":
             lines = term.lines
             x = lines.positions(sim.u.x.array)
@@ -85,6 +98,8 @@ def measure(scene_path: Path, overrides: list[str]) -> dict:
             "insertion_spring_strain": spring_strain["insertion"],
             "tendon_force_N": float(force), "F0_N": float(F0),
             "force_over_F0": float(force / F0),
+            "fiber_force_along_line_N": along,
+            "transmission_efficiency": None if not along else float(force / along),
             "spring_area_m2": area,
             "spring_stress_MPa": None if area is None else float(force / area / 1e6)}
 
@@ -112,6 +127,7 @@ def main():
                   f"{100 * r['origin_spring_strain']:.2f} / "
                   f"{100 * r['insertion_spring_strain']:.2f} % (junctions "
                   f"{100 * r['origin_strain']:.2f} / {100 * r['insertion_strain']:.2f} %)  "
+                  f"efficiency {r['transmission_efficiency'] or 0:.3f}  "
                   f"F {r['tendon_force_N']:.1f} N "
                   f"= {100 * r['force_over_F0']:.1f} % of F0", flush=True)
 

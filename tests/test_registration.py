@@ -166,7 +166,9 @@ def test_identity_registration_gives_the_generic_force(tmp_path):
 
     base = ["fibers.n_fibers=6", "fibers.segments_per_fiber=4", "solver.t_end=0.03",
             "activation.constant=0.5", "solver.scheme=newton"]
-    base += ["tendon_springs.enabled=true"]  # LIGHT drops them; the file path is tested here
+    # LIGHT drops them; the file path is tested here. Six fibers carry F0 = 40 N, less than
+    # the tendon matrix alone holds at 4.9 %: the springs get the tendon's own cross-section
+    base += ["tendon_springs.enabled=true", "tendon_springs.strain_at_max_force=0"]
     scene = load_scene(SCENES / "parallel.toml", [*LIGHT, *base])
     g = make_surface(scene)
     target = tmp_path / "self.stl"
