@@ -104,8 +104,9 @@ def successive_order(values, sizes) -> float | None:
 
 def write_markdown(results: dict, path: Path) -> None:
     lines = ["Regenerate: `python benchmarks/verification.py --out docs` (protocol in the "
-             "script's docstring). Errors are against the finest O-grid reference; the wire "
-             "model's force is a·F0 = 0.5 F0. Displacement errors: RMS over the 27 belly "
+             "script's docstring). Errors are against the finest O-grid reference; a·F0 = 0.5 F0 "
+             "is the rigid, unpennate wire's force. "
+             "Displacement errors: RMS over the 27 belly "
              "probes; — where an O-grid run's probes predate their evaluation by pull-back "
              "(they were extrapolated from wrong points by DOLFINx's Function.eval).", ""]
     for arch, runs in results.items():
@@ -120,7 +121,7 @@ def write_markdown(results: dict, path: Path) -> None:
                      and r["mesh"] == "ogrid"), key=lambda r: -r["cell_size_m"])
         order = successive_order([r["peak_N"] for r in og], [r["cell_size_m"] for r in og])
         lines += [f"### {arch}", "",
-                  f"wire {0.5 * ref['F0_N']:.1f} N; O-grid reference peak-force order "
+                  f"a·F0 {0.5 * ref['F0_N']:.1f} N; O-grid reference peak-force order "
                   + (f"{order:.2f}" if order is not None else "—")
                   + f"; probe displacements at the end: RMS {rms_text} (finest reference)",
                   "", "| model | cells | dofs | peak force (N) | peak error | time-course error "
