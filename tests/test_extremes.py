@@ -37,8 +37,10 @@ CASES = {
     "quasi-static a = 1": ("parallel", [RAMP_1, "solver.scheme=quasistatic", "solver.dt=0.01",
                                         "solver.t_end=0.1"], "ok"),
     "1-hex grid": ("parallel", [RAMP_1, "grid.cells=1"], "ok"),
+    # the tendon matrix alone is then stiffer than F0/ε0: the springs take the tendon's area
     "10× stiff tendon": ("parallel", [RAMP_1, "materials.tendon={C10=3e6, C01=8e6, C20=8e7, "
-                                      "C02=0.0, C11=0.0, K=2e10}"], "ok"),
+                                      "C02=0.0, C11=0.0, K=2e10}",
+                                      "tendon_springs.strain_at_max_force=0"], "ok"),
     "descending limb, λ_rest = 1.6": ("parallel", [RAMP_1, "fibers.rest_stretch=1.6"], "ok"),
     "descending limb, λ_rest = 1.3 (newton)": (
         "parallel", [RAMP_1, "fibers.rest_stretch=1.3", "solver.scheme=newton"], "ok"),
