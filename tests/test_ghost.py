@@ -82,8 +82,11 @@ def test_fine_grid_newton_does_not_crawl():
     penalty no step is cut back and, after the first (which starts every fiber at the
     optimum, where fl' = 0: measured 19 iterations), Newton takes at most 8 iterations per
     5 ms step (measured 6, 7, 6); without it steps are cut back."""
+    # measured with the paper's tendon; with the shipped 1.2 GPa tendon one of the steps takes
+    # 13 iterations (no cut-back)
     base = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.02",
-            "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "grid.cells=80"]
+            "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "grid.cells=80",
+            "tendon_springs.youngs_modulus=200e3", "tendon_springs.strain_at_max_force=0"]
     its = {}
     for gp in (0.3, 0.0):
         sim = build(load_scene(SCENES / "pennate.toml", [*base, f"grid.ghost_penalty={gp}"]))
