@@ -33,6 +33,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -139,27 +140,26 @@ class TabulatedLaw:
         return T, T_lam, T_rate
 
 
-def _with_tendon_curve(unit, curves):
-    """``unit`` whose tendon follows OpenSim's normalised curve F = F0 f_T(l_t / l_ts)."""
+def millard_curves_unit(unit, curves: dict):
+    """``unit`` with OpenSim's Millard curves: the tabulated Hill law and the normalised
+    tendon curve F = F0 f_T(l_t / l_ts)."""
     from muscle_fenics.mtu import MuscleTendonUnit
 
     @dataclass(frozen=True)
     class CurveTendonUnit(MuscleTendonUnit):
         def tendon_force(self, l_t):
+            xs, fs, h = curves["ft_x"], curves["ft"], 1e-7
             x = l_t / self.tendon_slack_length
-            xs, fs = curves["ft_x"], curves["ft"]
-            h = 1e-7
-            f = np.interp(x, xs, fs)
             df = (np.interp(x + h, xs, fs) - np.interp(x - h, xs, fs)) / (2 * h)
-            return self.F0 * float(f), self.F0 * float(df) / self.tendon_slack_length
+            return (self.F0 * float(np.interp(x, xs, fs)),
+                    self.F0 * float(df) / self.tendon_slack_length)
 
     fields = {k: getattr(unit, k) for k in MuscleTendonUnit.__dataclass_fields__}
-    return fields, CurveTendonUnit
+    fields["law"] = TabulatedLaw(curves, unit.law.max_contraction_velocity)
+    return CurveTendonUnit(**fields)
 
 
 def compare(arch: str) -> dict:
-    from dataclasses import replace
-
     from muscle_fenics.describe import plan
     from muscle_fenics.mtu import integrate
     from muscle_fenics.scene import load_scene
@@ -178,18 +178,17 @@ def compare(arch: str) -> dict:
               "alpha_opt": unit.rest_pennation, "L_mt": unit.path_length,
               "vmax": unit.law.max_contraction_velocity,
               "tendon_strain": unit.F0 / (unit.tendon_stiffness * unit.tendon_slack_length)}
-    proc = subprocess.run([str(OPENSIM_PY), __file__, "--opensim-side"], text=True,
-                          input=json.dumps({"params": params, "times": times.tolist(),
-                                            "activation": acts.tolist()}),
-                          capture_output=True)
+    with tempfile.TemporaryDirectory() as scratch:  # OpenSim writes opensim.log in its cwd
+        proc = subprocess.run([str(OPENSIM_PY), str(Path(__file__).resolve()), "--opensim-side"],
+                              text=True, cwd=scratch, capture_output=True,
+                              input=json.dumps({"params": params, "times": times.tolist(),
+                                                "activation": acts.tolist()}))
     if proc.returncode != 0:
         raise RuntimeError(f"the OpenSim side failed: {proc.stderr[-2000:]}")
     osim = json.loads(proc.stdout.strip().splitlines()[-1])
     ours = [s.tendon_force for s in integrate(unit, activation, times)]
-    law = TabulatedLaw(osim["curves"], unit.law.max_contraction_velocity)
-    fields, cls = _with_tendon_curve(replace(unit, law=law), osim["curves"])
-    fields["law"] = law
-    ours_mc = [s.tendon_force for s in integrate(cls(**fields), activation, times)]
+    ours_mc = [s.tendon_force for s in integrate(millard_curves_unit(unit, osim["curves"]),
+                                                  activation, times)]
     F0 = unit.F0
 
     def diff(a, b):

@@ -86,10 +86,10 @@ def measure(scene_path: Path, overrides: list[str]) -> dict:
                               ("insertion", mid >= 0.5 * (lo[0] + hi[0]))):
                 spring_strain[end] = float(np.sum(L[side]) / np.sum(lines.rest_length[side])
                                            - 1.0)
-    springs = sim.muscle.springs
-    area = None
-    if springs is not None:
-        area = springs.cross_section * springs.springs.n_fibers / 2  # per tendon
+    springs, tendon = sim.muscle.springs, sim.muscle.tendon
+    area = None  # the springs' cross-section per tendon
+    if springs is not None and tendon is not None:
+        area = tendon.spring_stiffness / springs.youngs_modulus
     F0 = sim.muscle.fibers.F0
     return {"n_cells": sim.disc.summary.n_cells, "n_dofs": sim.n_dofs,
             "origin_strain": float(np.mean(u_o) / L_o),

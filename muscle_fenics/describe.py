@@ -36,6 +36,7 @@ from muscle_fenics.muscle import (
     patch_points,
     radius_from_surface,
     tendon_classifier,
+    tendon_cross_section,
     tendon_springs,
 )
 from muscle_fenics.opensim import StorageError
@@ -398,60 +399,63 @@ def describe_muscle(scene: Scene) -> Muscle:
     if scene.fibers.architecture is not None:
         fibers = fiber_model(scene, surface, morph)
     laws = {"muscle": scene.materials.muscle.law(), "tendon": scene.materials.tendon.law()}
-    springs, tendon_area = None, 0.0
-    if scene.tendon_springs.enabled:
-        springs, tendon_area = spring_model(scene, surface, morph, fibers, laws["tendon"])
-    if scene.membrane.enabled:
-        membrane = membrane_model(scene, morph)
     planes = None
+    lo, hi = surface.bounds
     if not box and g.tendon_length > 0:
-        lo, hi = surface.bounds
         planes = (lo[0] + g.tendon_length, hi[0] - g.tendon_length)
     elif len(g.tendon_files) == 2:  # a registered muscle: its tendons' inner ends
         ends = sorted((load_surface(scene.resolve(f), g.scale).bounds for f in g.tendon_files),
                       key=lambda b: b[0][0])
         planes = (float(ends[0][1][0]), float(ends[1][0][0]))
+    tendon_area = 0.0
+    if planes is not None and morph is not None:
+        tendon_area = tendon_cross_section(morph, lo[0], planes[0])
+    springs = None
+    if scene.tendon_springs.enabled:
+        springs = spring_model(scene, surface, morph, fibers, laws["tendon"], tendon_area)
+    if scene.membrane.enabled:
+        membrane = membrane_model(scene, morph)
     tendon = None
     if planes is not None and (springs is not None or morph is not None):
-        lo, hi = surface.bounds
-        if springs is None or tendon_area == 0.0 and morph is not None:
-            tendon_area = np.pi * float(morph.radius(0.5 * (lo[0] + planes[0]))) ** 2
+        # springs per tendon: the template's n_springs, half of a file's
         k_springs = 0.0 if springs is None else (
             springs.youngs_modulus * springs.cross_section * springs.springs.n_fibers / 2)
         k_matrix = matrix_youngs_modulus(laws["tendon"].shear_modulus) * tendon_area
-        tendon = Tendon((float(planes[0] - lo[0]), float(hi[0] - planes[1])),
-                        k_springs + k_matrix, k_springs, k_matrix)
+        tendon = Tendon((float(planes[0] - lo[0]), float(hi[0] - planes[1])), k_springs,
+                        k_matrix)
     return Muscle(surface, tissue_classifier(scene, surface), laws, scene.materials.density,
                   supports(scene, surface), make_activation(scene), morph, fibers, springs,
                   membrane, box, planes, tendon, g.kind == GeometryKind.MUSCLE)
 
 
 def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | None,
-                 tendon_law) -> tuple[SpringModel, float]:
-    """The tendon springs and the cross-section of one tendon (m², 0 for springs from a
-    file). With ``tendon_springs.strain_at_max_force`` = ε0 > 0 the springs of each tendon
-    share the cross-section that stretches it (springs and matrix) by ε0 at the fibers' F0
-    (:mod:`muscle_fenics.tendon`)."""
+                 tendon_law, tendon_area: float) -> SpringModel:
+    """The tendon springs. With ``tendon_springs.strain_at_max_force`` = ε0 > 0 the springs
+    of each tendon share the cross-section that stretches it (springs and a matrix of
+    cross-section ``tendon_area``) by ε0 at the fibers' F0 (:mod:`muscle_fenics.tendon`);
+    with ε0 = 0 each has ``tendon_springs.cross_section`` or, that 0 too, a share of the
+    tendon's cross-section (the paper's)."""
     ts, g = scene.tendon_springs, scene.geometry
     if ts.file is not None:
         lines = read_polylines(scene, "tendon_springs.file", ts.file, ts.segments)
-        return SpringModel(lines, ts.youngs_modulus, ts.cross_section), 0.0
+        return SpringModel(lines, ts.youngs_modulus, ts.cross_section)
     if g.kind != GeometryKind.BOX and g.tendon_length <= 0:
         raise SceneError("tendon_springs.enabled", True,
                          "geometry.tendon_length = 0 leaves no tendon for the springs "
                          "to stiffen: disable them or give tendon_springs.file")
-    lines, area = tendon_springs(surface, morph, g.tendon_length, ts.n_springs, ts.segments)
-    per_spring = ts.cross_section or area / ts.n_springs
+    lines = tendon_springs(surface, morph, g.tendon_length, ts.n_springs, ts.segments)
+    per_spring = ts.cross_section or tendon_area / ts.n_springs
     if ts.strain_at_max_force > 0:
         try:
             total = spring_cross_section(
                 fibers.F0 if fibers is not None else 0.0, ts.strain_at_max_force,
-                ts.youngs_modulus, matrix_youngs_modulus(tendon_law.shear_modulus), area)
+                ts.youngs_modulus, matrix_youngs_modulus(tendon_law.shear_modulus),
+                tendon_area)
         except ValueError as exc:
             raise SceneError("tendon_springs.strain_at_max_force", ts.strain_at_max_force,
                              str(exc)) from None
         per_spring = total / ts.n_springs
-    return SpringModel(lines, ts.youngs_modulus, per_spring), area
+    return SpringModel(lines, ts.youngs_modulus, per_spring)
 
 
 def solver_options(scene: Scene) -> SolverOptions:

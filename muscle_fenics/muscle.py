@@ -190,7 +190,8 @@ class Muscle:
     tendon_planes: tuple[float, float] | None = None
     """The x positions of the tendon–belly junctions (None: no tendons)."""
     tendon: Tendon | None = None
-    """Both tendons as series-elastic elements (springs and matrix; None: no springs)."""
+    """Both tendons as series-elastic elements (springs and matrix; None: no tendon, or one
+    whose cross-section is unknown: no morph and no springs)."""
     revolution: bool = False
     """The surface is the body of revolution of ``morph.radius`` (the generated typical
     muscle): a structured mesh of the morph conforms to it."""
@@ -225,10 +226,15 @@ def radius_from_surface(surface: Surface, bins: int = 64):
     return lambda x: np.interp(x, centres, r)
 
 
+def tendon_cross_section(morph: arch.Morph, x0: float, x1: float) -> float:
+    """π r² of the tendon between x0 and x1 (m²), r the morph's radius half-way."""
+    return np.pi * float(morph.radius(0.5 * (x0 + x1))) ** 2
+
+
 def tendon_springs(surface: Surface, morph: arch.Morph, tendon_length: float, n_springs: int,
-                   segments: int) -> tuple[arch.FiberSet, float]:
+                   segments: int) -> arch.FiberSet:
     """Straight springs along x through each tendon (seeds spread over its cross-section at
-    the fibers' margin) and the tendon cross-section."""
+    the fibers' margin)."""
     lo, hi = surface.bounds
     r_t = float(morph.radius(lo[0] + 0.5 * tendon_length))
     seeds = arch.sunflower(n_springs) * r_t * morph.margin
@@ -238,4 +244,4 @@ def tendon_springs(surface: Surface, morph: arch.Morph, tendon_length: float, n_
         xs = np.linspace(x0 + eps, x1 - eps, segments + 1)
         for y, z in seeds:
             lines.append(np.column_stack([xs, np.full_like(xs, y), np.full_like(xs, z)]))
-    return arch.polylines(np.array(lines)), np.pi * r_t ** 2
+    return arch.polylines(np.array(lines))

@@ -51,26 +51,27 @@ def spring_cross_section(F0: float, strain_at_F0: float, spring_modulus: float,
 
 @dataclass(frozen=True, slots=True)
 class Tendon:
-    """Both tendons of a muscle as series-elastic elements of stiffness ``stiffness`` (N per
-    unit strain, springs and matrix) and rest lengths ``rest_lengths`` (origin, insertion; m).
-    """
+    """Both tendons of a muscle as series-elastic elements: rest lengths ``rest_lengths``
+    (origin, insertion; m), each with the springs' E_s A_s and the matrix's E_m A_t (N per
+    unit strain)."""
 
     rest_lengths: tuple[float, float]
-    stiffness: float
     spring_stiffness: float
     matrix_stiffness: float
 
     def __post_init__(self):
         if any(L < 0 for L in self.rest_lengths):
             raise ValueError(f"rest_lengths = {self.rest_lengths}: must be >= 0")
-        if self.stiffness <= 0:
-            raise ValueError(f"stiffness = {self.stiffness}: must be > 0")
+        if self.spring_stiffness < 0 or self.matrix_stiffness < 0 or self.stiffness <= 0:
+            raise ValueError(f"spring_stiffness = {self.spring_stiffness}, matrix_stiffness "
+                             f"= {self.matrix_stiffness}: must be >= 0, their sum > 0")
+
+    @property
+    def stiffness(self) -> float:
+        """k = E_s A_s + E_m A_t (N per unit strain)."""
+        return self.spring_stiffness + self.matrix_stiffness
 
     @property
     def slack_length(self) -> float:
         """Total tendon rest length L_s,o + L_s,i (m)."""
         return float(sum(self.rest_lengths))
-
-    def strain_at(self, force: float) -> float:
-        """Linearised strain at ``force`` (N)."""
-        return force / self.stiffness

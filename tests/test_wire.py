@@ -97,6 +97,22 @@ def test_equilibrium_holds_at_every_step():
     assert states[-1].tendon_force < 1e-3 * peak  # relaxed after the burst
 
 
+@pytest.mark.parametrize("a, l_m, l_prev", [(0.6, 0.0495, 0.0499), (1.0, 0.047, 0.046),
+                                             (0.2, 0.0498, 0.0493), (0.0, 0.0499, 0.05)])
+def test_equilibrium_tangent_against_central_differences(a, l_m, l_prev):
+    """dR/dl_m of the backward-Euler equilibrium (fiber force with fl, fv and damping,
+    constant-thickness pennation, taut tendon) and d cos α/d l_m against central differences;
+    the states cover shortening, lengthening and a = 0."""
+    unit = _unit(alpha0=np.radians(30), damping=0.1)
+    dt, h = 0.005, 1e-8
+    r, dr = unit.residual(a, l_m, l_prev, dt)
+    fd = (unit.residual(a, l_m + h, l_prev, dt)[0] - unit.residual(a, l_m - h, l_prev, dt)[0])
+    assert unit.tendon_force(unit.path_length - l_m * unit.cos_pennation(l_m)[0])[0] > 0
+    assert dr == pytest.approx(fd / (2 * h), rel=1e-6)
+    c_fd = (unit.cos_pennation(l_m + h)[0] - unit.cos_pennation(l_m - h)[0]) / (2 * h)
+    assert unit.cos_pennation(l_m)[1] == pytest.approx(c_fd, rel=1e-6)
+
+
 def test_pennate_time_course_converges_with_the_step():
     """Successive halvings of Δt: the differences shrink by ≈ 2 (first order)."""
     unit = _unit(alpha0=np.radians(30))
