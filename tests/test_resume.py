@@ -142,8 +142,14 @@ def test_resume_recomputes_the_tail_to_the_same_forces(cells, comm, tmp_out):
     from muscle_fenics.scene import load_scene
     from muscle_fenics.simulation import build
 
+    # the paper's tendon: with the shipped 1.2 GPa one the 150-hex linearized run sits at its
+    # cut-back edge, where two-rank round-off (not bit-reproducible from run to run, even with
+    # a fresh LU) changes which steps are cut back — uninterrupted runs then differ too
+    # (docs/findings.md, "Two ranks at a cut-back edge")
     scene = load_scene(SCENES / "pennate.toml", [*STEPS, "solver.t_end=0.2",
-                                                 f"grid.cells={cells}"])
+                                                 f"grid.cells={cells}",
+                                                 "tendon_springs.youngs_modulus=200e3",
+                                                 "tendon_springs.strain_at_max_force=0"])
     out = tmp_out / f"run{cells}"
     first = build(scene).run(out, progress=False)
     assert first["status"] == "ok"
