@@ -3,10 +3,11 @@
 #
 # Parallel, pennate and bipennate fibers in the typical muscle, both tendon ends fixed, the
 # activation an EMG-shaped burst (`demos/scenes/emg_burst.csv`). For each architecture: the
-# classical 1D Hill wire (same law, same F0), the embedded multi-fiber model on the coarse grid
-# (≈18 hexes) and on a fine grid (≈608 hexes), for two sets of scenes: the shipped ones
-# (`demos/scenes/`: a physiological aponeurosis) and the paper's settings
-# (`demos/scenes/paper/`: its fiber counts and forces, its 200 kPa sheet). Writes `fig3.csv`
+# 1D wire (the equilibrium muscle–tendon unit: same law, F0 and tendon), the embedded
+# multi-fiber model on the coarse grid (≈18 hexes) and on a fine grid (≈608 hexes), for two
+# sets of scenes: the shipped ones (`demos/scenes/`: physiological tendons and aponeuroses)
+# and the paper's settings (`demos/scenes/paper/`: its fiber counts and forces, its 200 kPa
+# tendon springs and sheet). Writes `fig3.csv`
 # (one column per run), `fig3_peaks.json` and `fig3.png` (one row per scene set) into `--out`
 # (default `results/fig3`), and prints the peak forces.
 #
