@@ -70,12 +70,14 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     sim.stepper.warm_up()  # numba's kernels load (or compile) here, not in the first step
     setup = time.perf_counter() - t0
     n = round(scene.solver.t_end / scene.solver.dt)
-    times, forces, vectors = [], [], []
+    times, forces, vectors, iterations = [], [], [], []
     status, message = "ok", ""
     t0 = time.perf_counter()
     try:
         for k in range(n):
-            for rep in sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt):
+            reports = sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt)
+            iterations.append(sum(rep.newton_iterations for rep in reports))
+            for rep in reports:
                 times.append(rep.t)
                 vectors.append(sim.boundary.end_force_vectors(rep.internal_force, rep.u)
                                ["insertion"])
@@ -92,7 +94,8 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
             "ms_per_step": 1e3 * wall / n, "steps_per_s": n / wall, "times": times,
             "forces": forces, "peak_N": float(np.max(np.abs(forces), initial=0.0)),
             "probes": u.tolist(),
-            "newton": sim.stepper.total_newton,
+            "newton": sim.stepper.total_newton, "newton_per_step": iterations,
+            "rebuilds": sim.stepper.total_rebuilds,
             "F0_N": sim.muscle.fibers.F0 if sim.muscle.fibers else 0.0,
             "models": sim.models, "cost_ms_per_step": sim.stepper.cost_per_step(len(times)),
             "held": held}

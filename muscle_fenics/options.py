@@ -155,7 +155,7 @@ class SolverOptions:
     ksp_max_it: int = 50
     ksp_rtol: float = 1e-8
     newton_max_it: int = 25
-    newton_rtol: float = 1e-9
+    newton_rtol: float = 1e-6
     newton_atol: float = 1e-9
     max_cutbacks: int = 6
     rayleigh_mass: float = 0.0

@@ -54,14 +54,24 @@ coarse scene, DOLFINx's matrix assembly 0.68 → 0.28 ms and the embedded terms'
 (``setValuesBlockedIJV``) 0.19 → 0.035 ms per call against AIJ; the 640-hex LU factorises
 faster too (PETSc's LU 193 → 124 ms). AMG preconditioners get AIJ (PETSc 3.18's GAMG cannot
 build its graph from BAIJ)."""
-MUMPS_ABOVE = 3000
-"""Serial systems larger than this (global dofs) are factorised by MUMPS: PETSc's own LU took
-0.65 s per factorisation of the 8k-dof P2 reference against MUMPS's 0.05 s (measured)."""
+MUMPS_ABOVE = 700
+"""Serial systems larger than this (global dofs) are factorised by MUMPS, smaller ones by
+PETSc's own LU (``PETSC_LU_ORDERING``). Measured on the pennate scene's Jacobians (one
+factorisation / one solve, ms; docs/benchmarks.md "Factorisations"): 537 dofs PETSc-RCM
+6.0 / 0.12 against MUMPS 6.6 / 0.44; 948 dofs 25.7 / 0.52 against 14.4 / 0.83; 2 955 dofs
+242 / 2.5 against 75 / 3.3 (PETSc's default nested dissection 497 ms); the 8k-dof P2
+reference 0.65 s against 0.05 s."""
+PETSC_LU_ORDERING = "rcm"
+"""The ordering of PETSc's own LU: reverse Cuthill–McKee factorises the embedded model's
+Jacobians 1.4–2× faster than PETSc's default nested dissection (537 dofs 6.0 against 11.0 ms,
+1 635 dofs 84 against 136 ms; 162 dofs 0.6 against 0.8 ms)."""
 
 
 PETSC_KEYS = ("ksp_type", "pc_type", "ksp_rtol", "ksp_atol", "ksp_max_it", "ksp_norm_type",
-              "ksp_gmres_restart", "ksp_initial_guess_nonzero")
+              "ksp_gmres_restart", "ksp_initial_guess_nonzero", "snes_linesearch_type")
 """The ``[solver.petsc]`` keys accepted as they are (besides those under PETSC_PREFIXES)."""
+LINE_SEARCHES = ("bt", "basic", "cp", "l2")
+"""The line searches of Newton (``newtonls``) a scene may choose (petsc4py 3.18 has no enum)."""
 PETSC_PREFIXES = ("pc_factor_", "pc_gamg_", "pc_hypre_", "pc_mg_", "mg_levels_", "mg_coarse_",
                   "mat_mumps_", "pc_asm_", "sub_", "pc_sor_", "ksp_chebyshev_")
 """Families of ``[solver.petsc]`` keys passed through to PETSc (its manual pages document
@@ -81,6 +91,8 @@ def petsc_option_problem(key: str, value: str) -> str | None:
     if key not in PETSC_KEYS and not key.startswith(PETSC_PREFIXES):
         return (f"not a documented solver.petsc key (documented: {', '.join(PETSC_KEYS)} and "
                 f"the families {', '.join(k + '*' for k in PETSC_PREFIXES)})")
+    if key == "snes_linesearch_type" and value not in LINE_SEARCHES:
+        return f"not a PETSc line search of newtonls (one of {', '.join(LINE_SEARCHES)})"
     types = {"ksp_type": PETSc.KSP.Type, "pc_type": PETSc.PC.Type}
     if key in types:
         known = sorted(v for k, v in vars(types[key]).items()
@@ -171,6 +183,8 @@ def make_snes(
         opts[f"{prefix}pc_sor_symmetric"] = None
     if pc == "lu" and (comm.size > 1 or n_dofs > MUMPS_ABOVE):
         opts[f"{prefix}pc_factor_mat_solver_type"] = "mumps"
+    elif pc in ("lu", "cholesky"):
+        opts[f"{prefix}pc_factor_mat_ordering_type"] = PETSC_LU_ORDERING
     for k, v in extra:
         opts[prefix + k] = v
     snes.setFromOptions()

@@ -64,8 +64,56 @@ def test_petsc_options_give_lus_solution(petsc, tmp_out):
 
 
 @pytest.mark.skip_in_parallel
+@pytest.mark.parametrize("cells", [18, 80, 150])
+def test_the_factorisation_by_size(cells):
+    """Serial LU: PETSc's own with reverse Cuthill–McKee up to MUMPS_ABOVE dofs, MUMPS above
+    (the measured crossover, petsc.py); on two ranks always MUMPS (test below)."""
+    from muscle_fenics.petsc import MUMPS_ABOVE
+
+    sim = build(load_scene(SCENES / "pennate.toml", [*NEWTON, f"grid.cells={cells}"]))
+    sim.stepper.warm_up()
+    sim.stepper.advance(0.0, 0.005)  # PETSc sets the PC up at the first solve
+    pc = sim.stepper.snes.getKSP().getPC()
+    expected = "mumps" if sim.n_dofs > MUMPS_ABOVE else "petsc"
+    assert pc.getFactorSolverType() == expected
+
+
+def test_petscs_lu_and_mumps_give_the_same_steps(tmp_out):
+    """The pennate scene on 88 hexes (537 dofs: PETSc's LU by default) with MUMPS instead, and
+    with PETSc's default ordering (nested dissection): the same Newton solutions."""
+    sets = ["grid.cells=80", "solver.t_end=0.02"]
+    rcm, _, sim = _forces("pennate.toml", sets, tmp_out / "rcm")
+    assert MPI.COMM_WORLD.size > 1 or sim.stepper.snes.getKSP().getPC() \
+        .getFactorSolverType() == "petsc"
+    for name, petsc in (("mumps", '{pc_type="lu", pc_factor_mat_solver_type="mumps"}'),
+                        ("nd", '{pc_factor_mat_ordering_type="nd"}')):
+        other, _, _ = _forces("pennate.toml", [*sets, f"solver.petsc={petsc}"],
+                              tmp_out / name)
+        assert np.max(np.abs(other - rcm)) <= 1e-9 * np.max(np.abs(rcm)), name
+
+
+@pytest.mark.skip_in_parallel
+def test_the_line_search_is_a_scene_choice(tmp_out):
+    """``snes_linesearch_type`` reaches Newton: the critical-point search converges to the
+    backtracking one's forces (docs/benchmarks.md "Solver settings" compares their cost)."""
+    sets = ["grid.cells=18", "solver.t_end=0.02"]
+    bt, _, _ = _forces("pennate.toml", sets, tmp_out / "bt")
+    cp, _, sim = _forces("pennate.toml", [*sets, 'solver.petsc={snes_linesearch_type="cp"}'],
+                         tmp_out / "cp")
+    assert np.max(np.abs(cp - bt)) <= 1e-9 * np.max(np.abs(bt))
+    from petsc4py import PETSc
+
+    view = tmp_out / "snes.txt"
+    viewer = PETSc.Viewer().createASCII(str(view))
+    sim.stepper.snes.view(viewer)
+    viewer.destroy()
+    assert "type: cp" in view.read_text()
+
+
+@pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("entry, why", [
     ('{snes_type="ngmres"}', "not a documented solver.petsc key"),
+    ('{snes_linesearch_type="sideways"}', "not a PETSc line search"),
     ('{pc_type="ludicrous"}', "not a PETSc PC type"),
     ('{ksp_rtol=-1}', "must be a positive number"),
     ('{ksp_max_it=0}', "must be an integer"),
