@@ -9,9 +9,14 @@ to 0.2 s, Δt = 5 ms, both tendon ends fixed), ``newton`` and ``linearized``. Se
 adding one change to the one before:
 
 - ``previous``: PETSc's own LU with its default nested-dissection ordering below 3 000 dofs,
-  Newton's relative tolerance 1e-9 (the settings before this benchmark);
+  Newton's linear solves to 1e-8 with a kept factorisation (the settings before this
+  benchmark);
 - ``mumps``: MUMPS above 700 dofs, PETSc's LU with reverse Cuthill–McKee below;
-- ``default``: as ``mumps``, Newton's relative tolerance 1e-6 (the shipped settings).
+- ``default``: as ``mumps``, Newton's linear solves with a kept factorisation to 1e-4
+  (``solver.newton_forcing``; the shipped settings);
+- ``rtol 1e-6``: as ``default``, Newton's relative tolerance 1e-6 instead of 1e-9 (a choice
+  a scene may make; not the default: quasi-static scenes that reach a load in one step then
+  miss the closed forms by 1e-6).
 
 Each case runs in its own process, the settings of one grid one after the other (machine
 drift hits them alike), ``--repeats`` runs each (the median is reported). Reported: steps/s,
@@ -34,13 +39,15 @@ from muscle_fenics.bench import _case_in_subprocess
 
 PREVIOUS_LU = 'solver.petsc={pc_factor_mat_solver_type="petsc", pc_factor_mat_ordering_type="nd"}'
 SETTINGS = {
-    "previous": [PREVIOUS_LU, "solver.newton_rtol=1e-9"],
-    "mumps": ["solver.newton_rtol=1e-9"],
+    "previous": [PREVIOUS_LU, "solver.newton_forcing=1e-8"],
+    "mumps": ["solver.newton_forcing=1e-8"],
     "default": [],
+    "rtol 1e-6": ["solver.newton_rtol=1e-6"],
 }
 """The settings, each one change on top of the one before (all grids here have < 3 000
 dofs, where the previous code chose PETSc's LU with nested dissection)."""
 SCHEMES = {"newton": tuple(SETTINGS), "linearized": ("previous", "default")}
+"""The linearized scheme's one solve is not Newton's: only its fallback sees the forcing term."""
 
 
 def run(out: Path, archs, grids, repeats: int) -> dict:

@@ -473,7 +473,8 @@ def solver_options(scene: Scene) -> SolverOptions:
             raise SceneError("solver.petsc", dict(solver.petsc), why)
     return SolverOptions(
         scheme=solver.scheme, pc=solver.pc, ksp_max_it=solver.ksp_max_it,
-        ksp_rtol=solver.ksp_rtol, newton_max_it=solver.newton_max_it,
+        ksp_rtol=solver.ksp_rtol, newton_forcing=solver.newton_forcing,
+        newton_max_it=solver.newton_max_it,
         newton_rtol=solver.newton_rtol, newton_atol=solver.newton_atol,
         max_cutbacks=solver.max_cutbacks, rayleigh_mass=solver.rayleigh_mass,
         rayleigh_stiffness=solver.rayleigh_stiffness,

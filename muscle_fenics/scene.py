@@ -467,11 +467,14 @@ class SolverSection:
         "families pc_factor_*, pc_gamg_*, pc_hypre_*, pc_mg_*, mg_levels_*, mg_coarse_*, "
         "mat_mumps_*, pc_asm_*, sub_*, pc_sor_*, ksp_chebyshev_*)")
     ksp_rtol: float = _key(1e-8, "MINRES relative tolerance (the paper: 1e-8)", _positive)
+    newton_forcing: float = _key(
+        1e-4, "relative tolerance of Newton's linear solves with a kept factorisation (inexact "
+        "Newton; the linearized step and fresh factorisations solve to ksp_rtol)",
+        _between(1e-14, 0.5))
     newton_max_it: int = _key(25, "Newton iteration cap (newton, quasistatic)",
                               _between(1, 1000))
-    newton_rtol: float = _key(
-        1e-6, "Newton relative residual tolerance (of the step's first residual; the tendon "
-        "forces move by < 1e-8 relative from 1e-9, docs/benchmarks.md)", _positive)
+    newton_rtol: float = _key(1e-9, "Newton relative residual tolerance (of the step's first "
+                              "residual)", _positive)
     newton_atol: float = _key(1e-9, "Newton absolute residual tolerance, N", _positive)
     max_cutbacks: int = _key(6, "times a failed step is retried with dt halved",
                              _between(0, 50))

@@ -212,7 +212,8 @@ class Stepper:
         def solver(one_iteration: bool):
             snes = mp.make_snes(
                 self.comm, one_iteration, options.newton_max_it, options.newton_rtol,
-                options.newton_atol, options.pc_type, options.ksp_max_it, options.ksp_rtol,
+                options.newton_atol, options.pc_type, options.ksp_max_it,
+                options.newton_forcing if self.reuse and not one_iteration else options.ksp_rtol,
                 n_dofs, lag, self.reuse, options.petsc)
             snes.setFunction(self._F, self.b)
             snes.setJacobian(self._J, self.A, self.P)

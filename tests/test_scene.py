@@ -35,6 +35,7 @@ BAD = [
     ("negative modulus", "[materials.muscle]\nK = -5.0", "materials.muscle.K = -5.0"),
     ("zero shear modulus", "[materials.muscle]\nC10 = 1.0\nC01 = -1.0", "materials.muscle"),
     ("unknown scheme", "[solver]\nscheme = 'rk4'", "solver.scheme = 'rk4'"),
+    ("forcing >= 1/2", "[solver]\nnewton_forcing = 0.9", "solver.newton_forcing = 0.9"),
     ("bad enum", "[geometry]\nkind = 'sphere'", "geometry.kind = 'sphere'"),
     ("missing mesh file", "[geometry]\nkind = 'surface'\nfile = 'nope.stl'", "geometry.file"),
     ("negative box size", "[geometry]\nkind = 'box'\nsize = [0.03, -0.01, 0.01]",
