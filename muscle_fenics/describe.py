@@ -461,17 +461,7 @@ def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | Non
 
 def solver_options(scene: Scene) -> SolverOptions:
     solver = scene.solver
-    if solver.petsc:
-        from muscle_fenics.petsc import check_petsc_options, petsc_option_problem
-
-        for key, value in solver.petsc:
-            why = petsc_option_problem(key, value)
-            if why:
-                raise SceneError(f"solver.petsc.{key}", value, why)
-        why = check_petsc_options(tuple(solver.petsc))
-        if why:
-            raise SceneError("solver.petsc", dict(solver.petsc), why)
-    return SolverOptions(
+    options = SolverOptions(
         scheme=solver.scheme, pc=solver.pc, ksp_max_it=solver.ksp_max_it,
         ksp_rtol=solver.ksp_rtol, newton_forcing=solver.newton_forcing,
         newton_max_it=solver.newton_max_it,
@@ -482,6 +472,17 @@ def solver_options(scene: Scene) -> SolverOptions:
         newton_fallback=solver.newton_fallback, rebuild_its=solver.pc_rebuild_its,
         petsc=solver.petsc,
     )
+    if solver.petsc:
+        from muscle_fenics.petsc import check_petsc_options, petsc_option_problem
+
+        for key, value in solver.petsc:
+            why = petsc_option_problem(key, value)
+            if why:
+                raise SceneError(f"solver.petsc.{key}", value, why)
+        why = check_petsc_options(tuple(solver.petsc), options.pc_type)
+        if why:
+            raise SceneError("solver.petsc", dict(solver.petsc), why)
+    return options
 
 
 def grid_options(scene: Scene) -> GridOptions:

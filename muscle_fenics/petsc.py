@@ -111,11 +111,13 @@ def petsc_option_problem(key: str, value: str) -> str | None:
     return None
 
 
-def check_petsc_options(options: tuple[tuple[str, str], ...]) -> str | None:
-    """Set up a KSP on a 2×2 SPD matrix with ``options`` under a scratch prefix: PETSc's own
-    complaint about a value, or None. Options PETSc does not use here are not detected."""
+def check_petsc_options(options: tuple[tuple[str, str], ...], pc: str = "lu") -> str | None:
+    """Set up a KSP on a 2×2 SPD matrix with ``options`` under a scratch prefix, on the
+    stepper's preconditioner ``pc`` unless the options name their own: PETSc's own complaint
+    about a value, or None. Options PETSc does not use here are not detected."""
     prefix = f"mfcheck{next(_prefix_counter)}_"
     opts = PETSc.Options()
+    opts[prefix + "pc_type"] = pc
     A = PETSc.Mat().createAIJ([2, 2], nnz=2, comm=PETSc.COMM_SELF)
     A.setValues([0, 1], [0, 1], [2.0, -1.0, -1.0, 2.0])
     A.assemble()
@@ -130,7 +132,7 @@ def check_petsc_options(options: tuple[tuple[str, str], ...]) -> str | None:
     except PETSc.Error as exc:
         return f"PETSc refuses it (error {exc.ierr})"
     finally:
-        for k, _ in options:
+        for k in {"pc_type", *(k for k, _ in options)}:
             del opts[prefix + k]
         ksp.destroy()
         A.destroy()

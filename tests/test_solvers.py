@@ -85,7 +85,7 @@ def test_petscs_lu_and_mumps_give_the_same_steps(tmp_out):
     rcm, _, sim = _forces("pennate.toml", sets, tmp_out / "rcm")
     assert MPI.COMM_WORLD.size > 1 or sim.stepper.snes.getKSP().getPC() \
         .getFactorSolverType() == "petsc"
-    for name, petsc in (("mumps", '{pc_type="lu", pc_factor_mat_solver_type="mumps"}'),
+    for name, petsc in (("mumps", '{pc_factor_mat_solver_type="mumps"}'),  # on the default LU
                         ("nd", '{pc_factor_mat_ordering_type="nd"}')):
         other, _, _ = _forces("pennate.toml", [*sets, f"solver.petsc={petsc}"],
                               tmp_out / name)
