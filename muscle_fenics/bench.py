@@ -70,7 +70,8 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     sim.stepper.warm_up()  # numba's kernels load (or compile) here, not in the first step
     setup = time.perf_counter() - t0
     n = round(scene.solver.t_end / scene.solver.dt)
-    times, forces, vectors, iterations = [], [], [], []
+    times, forces, iterations = [], [], []
+    insertion = None  # the last accepted step's insertion force vector
     status, message = "ok", ""
     t0 = time.perf_counter()
     try:
@@ -79,15 +80,15 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
             iterations.append(sum(rep.newton_iterations for rep in reports))
             for rep in reports:
                 times.append(rep.t)
-                vectors.append(sim.boundary.end_force_vectors(rep.internal_force, rep.u)
-                               ["insertion"])
-                forces.append(float(vectors[-1][0]))  # the insertion's x: positive in tension
+                insertion = sim.boundary.end_force_vectors(rep.internal_force, rep.u)[
+                    "insertion"]
+                forces.append(float(insertion[0]))  # the insertion's x: positive in tension
     except StepFailure as exc:
         status, message = "failed", str(exc)
         n = max(len(times), 1)
     wall = time.perf_counter() - t0
     held = held_state(sim)
-    held["insertion_force_N"] = [float(f) for f in vectors[-1]] if vectors else None
+    held["insertion_force_N"] = None if insertion is None else [float(f) for f in insertion]
     u = probe(sim.u, probe_points(sim.muscle.morph))
     return {"status": status, "message": message, "n_cells": sim.disc.summary.n_cells,
             "n_dofs": sim.n_dofs, "setup_s": setup,
@@ -194,7 +195,6 @@ def _insertions(sim) -> dict:
     return {"ends_in_tendon_hexes": comm.allreduce(float(np.sum(in_tendon)), op=MPI.SUM) / total,
             "end_weight_on_support_nodes": comm.allreduce(float(np.sum(on_support)),
                                                           op=MPI.SUM) / total}
-
 
 
 def compare(row: dict, ref: dict) -> dict:

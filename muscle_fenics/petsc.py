@@ -185,7 +185,7 @@ def make_snes(
         opts[f"{prefix}pc_sor_symmetric"] = None
     if pc == "lu" and (comm.size > 1 or n_dofs > MUMPS_ABOVE):
         opts[f"{prefix}pc_factor_mat_solver_type"] = "mumps"
-    elif pc in ("lu", "cholesky"):
+    elif pc == "lu":
         opts[f"{prefix}pc_factor_mat_ordering_type"] = PETSC_LU_ORDERING
     for k, v in extra:
         opts[prefix + k] = v

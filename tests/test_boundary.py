@@ -146,7 +146,6 @@ def test_prescribed_insertion_displacement_does_the_work_the_matrix_stores(model
     assert work == pytest.approx(energy, rel=1e-3)
 
 
-
 def test_support_points_in_a_sliver_the_lattice_dropped_are_still_held():
     """On the shipped pennate scene's 40-hex lattice shifted by (0, 0.807, 0.097) cells, the
     stratified samples miss a sliver of the tendon cap in a corner hex, which the rasteriser

@@ -67,7 +67,7 @@ def test_petsc_options_give_lus_solution(petsc, tmp_out):
 @pytest.mark.parametrize("cells", [18, 80, 150])
 def test_the_factorisation_by_size(cells):
     """Serial LU: PETSc's own with reverse Cuthill–McKee up to MUMPS_ABOVE dofs, MUMPS above
-    (the measured crossover, petsc.py); on two ranks always MUMPS (test below)."""
+    (the measured crossover, petsc.py)."""
     from muscle_fenics.petsc import MUMPS_ABOVE
 
     sim = build(load_scene(SCENES / "pennate.toml", [*NEWTON, f"grid.cells={cells}"]))
@@ -95,7 +95,7 @@ def test_petscs_lu_and_mumps_give_the_same_steps(tmp_out):
 @pytest.mark.skip_in_parallel
 def test_the_line_search_is_a_scene_choice(tmp_out):
     """``snes_linesearch_type`` reaches Newton: the critical-point search converges to the
-    backtracking one's forces (docs/benchmarks.md "Solver settings" compares their cost)."""
+    backtracking one's forces (docs/benchmarks.md "Line searches" compares their cost)."""
     sets = ["grid.cells=18", "solver.t_end=0.02"]
     bt, _, _ = _forces("pennate.toml", sets, tmp_out / "bt")
     cp, _, sim = _forces("pennate.toml", [*sets, 'solver.petsc={snes_linesearch_type="cp"}'],
