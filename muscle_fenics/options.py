@@ -155,9 +155,10 @@ class SolverOptions:
     ksp_max_it: int = 50
     ksp_rtol: float = 1e-8
     newton_forcing: float = 1e-4
-    """Relative tolerance of the linear solves inside Newton (``newton``, ``quasistatic``, the
-    linearized scheme's fallback) when the factorisation is kept: a constant forcing term,
-    inexact Newton; the one linearized solve and fresh factorisations use ``ksp_rtol``."""
+    """Relative tolerance of the linear solves inside Newton (``newton``, the linearized
+    scheme's fallback) when the factorisation is kept: a constant forcing term, inexact
+    Newton; the one linearized solve, ``quasistatic`` and fresh factorisations use
+    ``ksp_rtol``."""
     newton_max_it: int = 25
     newton_rtol: float = 1e-9
     newton_atol: float = 1e-9

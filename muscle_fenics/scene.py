@@ -468,8 +468,9 @@ class SolverSection:
         "mat_mumps_*, pc_asm_*, sub_*, pc_sor_*, ksp_chebyshev_*)")
     ksp_rtol: float = _key(1e-8, "MINRES relative tolerance (the paper: 1e-8)", _positive)
     newton_forcing: float = _key(
-        1e-4, "relative tolerance of Newton's linear solves with a kept factorisation (inexact "
-        "Newton; the linearized step and fresh factorisations solve to ksp_rtol)",
+        1e-4, "relative tolerance of Newton's linear solves with a kept factorisation in the "
+        "dynamic schemes (inexact Newton; the linearized step, quasistatic and fresh "
+        "factorisations solve to ksp_rtol)",
         _between(1e-14, 0.5))
     newton_max_it: int = _key(25, "Newton iteration cap (newton, quasistatic)",
                               _between(1, 1000))

@@ -209,11 +209,17 @@ class Stepper:
         self.x = u.vector.copy()
         self._bc_check = u.vector.copy()
         self.f_int = self.f_int_form.create_vector()
+        # inexact Newton (a constant forcing term) only for the dynamic schemes' iterations on
+        # a kept factorisation: a quasi-static step's first residual is the whole load, so
+        # rtol × it is loose and the last iterate must not stop just under it (measured: the
+        # P2 reference's uniaxial closed form missed by 5e-8 on 2 ranks, docs/findings.md)
+        inexact = self.reuse and dynamic
+
         def solver(one_iteration: bool):
             snes = mp.make_snes(
                 self.comm, one_iteration, options.newton_max_it, options.newton_rtol,
                 options.newton_atol, options.pc_type, options.ksp_max_it,
-                options.newton_forcing if self.reuse and not one_iteration else options.ksp_rtol,
+                options.newton_forcing if inexact and not one_iteration else options.ksp_rtol,
                 n_dofs, lag, self.reuse, options.petsc)
             snes.setFunction(self._F, self.b)
             snes.setJacobian(self._J, self.A, self.P)
