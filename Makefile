@@ -16,9 +16,10 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-done
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 APT_PACKAGES := python3-dolfinx-real python3-petsc4py python3-ufl python3-gmsh python3-meshio python3-numba \
-	python3-mpi4py python3-scipy python3-matplotlib python3-tqdm python3-pytest python3-venv \
+	python3-mpi4py python3-scipy python3-matplotlib python3-tqdm python3-pytest python3-pytest-xdist \
+	python3-venv \
 	python3-setuptools python3-wheel openmpi-bin
-STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, numba, mpi4py, scipy, matplotlib, tqdm, pytest, setuptools
+STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, numba, mpi4py, scipy, matplotlib, tqdm, pytest, xdist, setuptools
 RUFF := ruff==0.8.4
 EZC3D := ezc3d==1.7.2
 MPIRUN := mpirun --allow-run-as-root --oversubscribe -n 2
@@ -56,8 +57,10 @@ demo: setup
 lint: setup
 	@$(VENV)/bin/ruff check .
 
+# the serial tests on every core (pytest-xdist workers, one process each); the MPI run below
+# is one 2-rank job
 test-serial: setup
-	@$(PY) -m pytest -q -p no:cacheprovider tests
+	@$(PY) -m pytest -q -p no:cacheprovider -n auto tests
 
 test-mpi: setup
 	@$(MPIRUN) $(PY) -m pytest -q --color=no -p no:cacheprovider tests

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from muscle_fenics.scene import apply_overrides, scene_from_dict
 from muscle_fenics.simulation import build
-from muscle_fenics.stepper import StepFailure
+from muscle_fenics.stepping.report import StepFailure
 
 SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
 

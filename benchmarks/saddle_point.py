@@ -76,7 +76,7 @@ def newton_system(mesh_kind: str, h: float):
 def blocks(sim, A, gamma_ratio: float, h: float):
     """(A00 as AIJ with the near-nullspace, Bᵀ, B, −C, Ŝ) of the split above."""
     st, q = sim.stepper, sim.disc.quadrature
-    V, mesh, u = st.V, st.V.mesh, sim.u
+    V, mesh, u = st.problem.V, st.problem.V.mesh, sim.u
     dx_v = q.measures()[1]
 
     def tissue_sum(value):

@@ -74,7 +74,8 @@ def measure(scene_path: Path, overrides: list[str]) -> dict:
             x = term.lines.positions(sim.u.x.array).reshape(f.n_fibers, -1, 3)
             chord = x[:, -1] - x[:, 0]
             cos = np.abs(chord[:, 0]) / np.linalg.norm(chord, axis=1)
-            T = term.last_tension.reshape(f.n_fibers, -1).mean(axis=1)
+            T = sim.stepper.accepted_evaluations["fiber_tension_N"]
+            T = T.reshape(f.n_fibers, -1).mean(axis=1)
             along = float(np.sum(T * cos))
         if term.name == "tendon_springs":
             lines = term.lines

@@ -27,14 +27,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from muscle_fenics.embedded import ElementTerm, EmbeddedElements
+from muscle_fenics.embedded import EmbeddedElements, EmbeddedTerm
 from muscle_fenics.state import StepState
 
 PENALTY = 1000.0
 """β: anchor stiffness in units of the held tissue's E·area / h."""
 
 
-class Anchors(ElementTerm):
+class Anchors(EmbeddedTerm):
     """Groups of embedded points held at their rest positions."""
 
     name = "supports"
@@ -61,7 +61,10 @@ class Anchors(ElementTerm):
         self.targets[self.group == i] = self._rest[self.group == i] + np.asarray(displacement)
         self.elements.invalidate()
 
-    def _forces(self, state: StepState) -> np.ndarray:
+    def vertex_tangents(self, state: StepState) -> np.ndarray:
+        return self._K
+
+    def vertex_forces(self, state: StepState) -> np.ndarray:
         """k (J u − d) per point, (n, 3) (cached by ``state.version``)."""
         e = self.elements
         return e.cached(state, lambda: self.k[:, None] * (e.positions(state.u) - self.targets))

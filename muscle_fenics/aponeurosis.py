@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from muscle_fenics.embedded import EmbeddedElements
+from muscle_fenics.embedded import EmbeddedElements, EmbeddedTerm
 from muscle_fenics.membrane import MembraneLaw, TriangleMesh, membrane_forces, reference_geometry
 from muscle_fenics.state import StepState
 
 
-class Membrane:
+class Membrane(EmbeddedTerm):
     """The membrane model: a :class:`TriangleMesh` embedded in V with a :class:`MembraneLaw`
     (a vector term of the stepper with an exact tangent)."""
 
@@ -35,19 +35,12 @@ class Membrane:
             self.elements.positions(state.u), self.sheet.triangles, self.G, self.A0, self.law,
             axis2=self.axis))
 
-    def last_energy(self) -> np.ndarray:
-        """Strain energy per triangle (J) of the last evaluation (zeros before any)."""
-        last = self.elements.last_evaluation
-        return np.zeros(len(self.sheet.triangles)) if last is None else last[0]
+    def vertex_forces(self, state: StepState) -> np.ndarray:
+        return self.evaluate(state)[1]
 
-    def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
-        self.elements.add_vertex_forces(b_local, self.evaluate(state)[1])
+    def vertex_tangents(self, state: StepState) -> np.ndarray:
+        return self.evaluate(state)[2]
 
-    def add_jacobian(self, A, state: StepState) -> None:
-        self.elements.add_tangents(A, self.evaluate(state)[2])
-
-    def node_pairs(self):
-        return self.elements.node_pairs()
-
-    def set_dirichlet_mask(self, constrained):
-        self.elements.set_dirichlet_mask(constrained)
+    def evaluations(self, state: StepState) -> dict[str, np.ndarray]:
+        """``membrane_energy_J``: the strain energy per triangle."""
+        return {"membrane_energy_J": self.evaluate(state)[0]}

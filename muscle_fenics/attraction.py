@@ -27,12 +27,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from muscle_fenics.embedded import ElementTerm, EmbeddedElements
+from muscle_fenics.embedded import EmbeddedElements, EmbeddedTerm
 from muscle_fenics.state import StepState
 from muscle_fenics.surface import vertex_areas
 
 
-class Attraction(ElementTerm):
+class Attraction(EmbeddedTerm):
     """The attraction springs of one generic surface, as a vector term of the stepper."""
 
     name = "attraction"
@@ -80,7 +80,10 @@ class Attraction(ElementTerm):
         self._K = np.einsum("eab,ij->eabij", W, np.eye(3))
         self.elements._cache = None
 
-    def _forces(self, state: StepState) -> np.ndarray:
+    def vertex_tangents(self, state: StepState) -> np.ndarray:
+        return self._K
+
+    def vertex_forces(self, state: StepState) -> np.ndarray:
         e = self.elements
 
         def compute():

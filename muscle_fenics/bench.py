@@ -11,7 +11,7 @@ repeated, and reports
   compilation and the loading of the compiled kernels excluded), one core (cases slower than
   200 ms per step run once);
 - ``cost_ms_per_step``: what each assembled model costs per step, from the stepper's clocks
-  (:attr:`muscle_fenics.stepper.Stepper.cost`; ``solver``: SNES and the linear solves);
+  (:attr:`muscle_fenics.solve.problem.Problem.cost`; ``solver``: SNES and the linear solves);
 - ``peak_rss_mb``: the process's peak resident memory;
 - ``force_error``: |F(t_end) − F_ref(t_end)| / F_ref(t_end), the reference the finest
   O-grid stored by benchmarks/verification.py (docs/verification_ARCH.json), or one computed
@@ -62,7 +62,7 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     from muscle_fenics.probes import probe
     from muscle_fenics.scene import load_scene
     from muscle_fenics.simulation import build
-    from muscle_fenics.stepper import StepFailure
+    from muscle_fenics.stepping.report import StepFailure
 
     scene = load_scene(path, overrides)
     t0 = time.perf_counter()
@@ -96,7 +96,7 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
             "forces": forces, "peak_N": float(np.max(np.abs(forces), initial=0.0)),
             "probes": u.tolist(),
             "newton": sim.stepper.total_newton, "newton_per_step": iterations,
-            "rebuilds": sim.stepper.total_rebuilds,
+            "rebuilds": sim.stepper.solver.total_rebuilds,
             "F0_N": sim.muscle.fibers.F0 if sim.muscle.fibers else 0.0,
             "models": sim.models, "cost_ms_per_step": sim.stepper.cost_per_step(len(times)),
             "held": held}
@@ -128,7 +128,7 @@ def held_state(sim) -> dict:
     matrix = Matrix(sim.disc.quadrature, sim.muscle.laws)
     out = {f"matrix_{k}_J": total(f) for k, f in matrix.energy_parts(u).items()}
     out["matrix_tendon_J"] = sum(total(f) for f in matrix.energy_parts(u, ("tendon",)).values())
-    out["sheets_J"] = float(np.sum(sim.membrane.last_energy())) if sim.membrane else 0.0
+    out["sheets_J"] = float(np.sum(sim.stepper.accepted_evaluations.get("membrane_energy_J", 0.0)))
     out["springs_J"] = 0.0
     for sp in (t for t in sim.stepper.physics.vector_terms if t.name == "tendon_springs"):
         x, seg, L0 = sp.lines.positions(u.x.array), sp.lines.segments, sp.lines.rest_length

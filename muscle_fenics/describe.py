@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -460,18 +461,10 @@ def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | Non
 
 
 def solver_options(scene: Scene) -> SolverOptions:
+    """``[solver]`` without its time grid, the PETSc table checked against PETSc."""
     solver = scene.solver
-    options = SolverOptions(
-        scheme=solver.scheme, pc=solver.pc, ksp_max_it=solver.ksp_max_it,
-        ksp_rtol=solver.ksp_rtol, newton_forcing=solver.newton_forcing,
-        newton_max_it=solver.newton_max_it,
-        newton_rtol=solver.newton_rtol, newton_atol=solver.newton_atol,
-        max_cutbacks=solver.max_cutbacks, rayleigh_mass=solver.rayleigh_mass,
-        rayleigh_stiffness=solver.rayleigh_stiffness,
-        max_residual_growth=solver.max_residual_growth, pc_lag=solver.pc_lag,
-        newton_fallback=solver.newton_fallback, rebuild_its=solver.pc_rebuild_its,
-        petsc=solver.petsc,
-    )
+    options = SolverOptions(**{f.name: getattr(solver, f.name)
+                               for f in dataclasses.fields(SolverOptions)})
     if solver.petsc:
         from muscle_fenics.petsc import check_petsc_options, petsc_option_problem
 
@@ -485,20 +478,11 @@ def solver_options(scene: Scene) -> SolverOptions:
     return options
 
 
-def grid_options(scene: Scene) -> GridOptions:
-    g = scene.grid
-    return GridOptions(g.cells, g.samples, g.quadrature_points, g.volumetric,
-                       g.offset, g.align_tendons, g.ghost_penalty, g.energy_sampling,
-                       g.ghost_band, g.align_sheets)
-
-
 def plan(scene: Scene) -> Plan:
     """The :class:`Plan` of ``scene``."""
-    r = scene.reference
     muscle = describe_muscle(scene)
     wire = wire_unit(scene, muscle) if scene.model.kind == ModelKind.WIRE else None
-    return Plan(muscle, scene.model.kind, grid_options(scene),
-                ReferenceOptions(r.cell_size, r.degree, r.mesh), solver_options(scene),
+    return Plan(muscle, scene.model.kind, scene.grid, scene.reference, solver_options(scene),
                 scene.solver.dt, scene.solver.t_end, scene.output.fields_every,
                 str(scene.path) if scene.path else None, scene.output.checkpoint_every,
                 scene_digest(scene), wire)
@@ -541,18 +525,18 @@ def wire_unit(scene: Scene, muscle: Muscle) -> MuscleTendonUnit:
 
 
 def scene_digest(scene: Scene) -> str:
-    """sha256 of the scene without its [output] section (what is written may change between
-    a run and its resumption; what is computed may not)."""
-    same = dataclasses.replace(scene, output=type(scene.output)())
-    return hashlib.sha256(repr(same).encode()).hexdigest()
-
+    """sha256 of the scene's keys and values without its [output] section (what is written
+    may change between a run and its resumption; what is computed may not), independent of
+    how the schema's classes are named and ordered."""
+    same = dataclasses.asdict(dataclasses.replace(scene, output=type(scene.output)()))
+    return hashlib.sha256(json.dumps(same, sort_keys=True, default=repr).encode()).hexdigest()
 
 
 def registration_options(scene: Scene) -> RegistrationOptions:
+    """``[registration]`` without its target."""
     r = scene.registration
-    return RegistrationOptions(stages=r.stages, stiffness=r.stiffness,
-                               icp_iterations=r.icp_iterations, symmetric=r.symmetric,
-                               prealign=r.prealign, poisson_ratio=r.poisson_ratio)
+    return RegistrationOptions(**{f.name: getattr(r, f.name)
+                                  for f in dataclasses.fields(RegistrationOptions)})
 
 
 def registration_target(scene: Scene, target: str | None = None) -> Surface:

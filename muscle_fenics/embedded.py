@@ -218,11 +218,6 @@ class EmbeddedElements:
         self._cache = (state.version, result)
         return result
 
-    @property
-    def last_evaluation(self):
-        """What :meth:`cached` computed last (None before any)."""
-        return None if self._cache is None else self._cache[1]
-
     def previous_positions(self, state: StepState) -> np.ndarray:
         """Positions at u_n, computed once per step attempt ((t, Δt) fixed)."""
         key = (state.t, state.dt)
@@ -340,20 +335,33 @@ class EmbeddedElements:
                               addv=ADD, rowmap=m.rowmap)
 
 
-class ElementTerm:
-    """The stepper's vector-term interface for a model on :class:`EmbeddedElements`
-    (``self.elements``), its vertex forces ``self._forces(state)`` and its constant element
-    tangents ``self._K``."""
+class EmbeddedTerm:
+    """The one base of the models on :class:`EmbeddedElements` (``self.elements``): a
+    residual and tangent term of the step problem (muscle_fenics/solve/problem.py) from the
+    model's vertex forces and tangents at a state (the shapes of
+    :meth:`EmbeddedElements.add_vertex_forces` and :meth:`EmbeddedElements.add_tangents`).
+    ``evaluations``: what the model reports of a state, per element (none by default)."""
+
+    name: str
+    elements: EmbeddedElements
+
+    def vertex_forces(self, state: StepState) -> np.ndarray:
+        raise NotImplementedError
+
+    def vertex_tangents(self, state: StepState) -> np.ndarray:
+        raise NotImplementedError
+
+    def evaluations(self, state: StepState) -> dict[str, np.ndarray]:
+        return {}
 
     def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
-        self.elements.add_vertex_forces(b_local, self._forces(state))
+        self.elements.add_vertex_forces(b_local, self.vertex_forces(state))
 
     def add_jacobian(self, A, state: StepState) -> None:
-        self.elements.add_tangents(A, self._K)
+        self.elements.add_tangents(A, self.vertex_tangents(state))
 
     def node_pairs(self):
         return self.elements.node_pairs()
 
     def set_dirichlet_mask(self, constrained):
         self.elements.set_dirichlet_mask(constrained)
-

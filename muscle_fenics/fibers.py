@@ -24,32 +24,37 @@ import typing
 import numpy as np
 
 from muscle_fenics.architecture import FiberSet
+from muscle_fenics.embedded import EmbeddedTerm
 from muscle_fenics.hill import ForceVelocity, HillLaw
 from muscle_fenics.lines import EmbeddedLines
 from muscle_fenics.segments import stretches_and_rates
 from muscle_fenics.state import StepState
 
 
-class _LineModel:
-    """A vector term made of embedded segments with a tension law ``tension(state)``."""
+class _LineModel(EmbeddedTerm):
+    """A term made of embedded segments (``self.lines``, its elements) with a tension law
+    ``tension(state)``: vertex forces T ê (r_q = T ê = −r_p, collapsed) and tangents K."""
 
     lines: EmbeddedLines
+
+    @property
+    def elements(self) -> EmbeddedLines:
+        return self.lines
 
     def tension(self, state: StepState):
         """(λ, λ̇) -> (T, ∂T/∂λ, ∂T/∂λ̇) at ``state``."""
         raise NotImplementedError
 
-    def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
-        self.lines.add_residual(b_local, state, self.tension(state))
+    def evaluate(self, state: StepState):
+        """(T, ê, K) of every segment at ``state`` (cached by ``state.version``)."""
+        return self.lines.evaluate(state, self.tension(state))
 
-    def add_jacobian(self, A, state: StepState) -> None:
-        self.lines.add_jacobian(A, state, self.tension(state))
+    def vertex_forces(self, state: StepState) -> np.ndarray:
+        T, e, _ = self.evaluate(state)
+        return T[:, None] * e
 
-    def node_pairs(self):
-        return self.lines.node_pairs()
-
-    def set_dirichlet_mask(self, constrained):
-        self.lines.set_dirichlet_mask(constrained)
+    def vertex_tangents(self, state: StepState) -> np.ndarray:
+        return self.evaluate(state)[2]
 
 
 class Fibers(_LineModel):
@@ -73,7 +78,6 @@ class Fibers(_LineModel):
             raise ValueError(f"fibers.rest_stretch = {rest_stretch}: must be > 0")
         self.lines.rest_length = self.lines.rest_length / rest_stretch  # Lc0 = L_initial / λ_rest
         self.fmax = max_isometric_force / fibers.n_fibers
-        self.last_tension = np.zeros(len(fibers.segments))
         self.linearize_rates = linearize_rates and rate_dependent
         self._rates_n = None
 
@@ -106,8 +110,9 @@ class Fibers(_LineModel):
             self._rates_n = (key, (rate_n, D_n))
         return self._rates_n[1]
 
-    def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
-        self.last_tension = self.lines.add_residual(b_local, state, self.tension(state))
+    def evaluations(self, state: StepState) -> dict[str, np.ndarray]:
+        """``fiber_tension_N``: the tension T of every segment."""
+        return {"fiber_tension_N": self.evaluate(state)[0]}
 
 
 class TendonSprings(_LineModel):

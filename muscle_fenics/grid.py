@@ -336,7 +336,9 @@ class Grid:
         dx = ufl.dx(domain=self.mesh, metadata={"quadrature_degree": rule_degree(m)})
         phi = self.phi[m]
         f = sum(phi[t] for t in TISSUES) if tissue is None else phi[tissue]
-        local = dolfinx.fem.assemble_scalar(dolfinx.fem.form(f * dx))
+        from muscle_fenics.petsc import JIT_PARAMS
+
+        local = dolfinx.fem.assemble_scalar(dolfinx.fem.form(f * dx, jit_params=JIT_PARAMS))
         return self.comm.allreduce(local)
 
 

@@ -40,12 +40,3 @@ class EmbeddedLines(EmbeddedElements):
 
         return self.cached(state, compute)
 
-    def add_residual(self, b_local: np.ndarray, state: StepState, tension) -> np.ndarray:
-        """b += Jᵀ r for the owned points; returns the segment tensions."""
-        T, e, _ = self.evaluate(state, tension)
-        self.add_vertex_forces(b_local, T[:, None] * e)  # r_q = T ê = −r_p
-        return T
-
-    def add_jacobian(self, A, state: StepState, tension) -> None:
-        """A += Jᵀ K J."""
-        self.add_tangents(A, self.evaluate(state, tension)[2])

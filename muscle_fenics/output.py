@@ -272,15 +272,16 @@ class _VertexGather:
 
 class EmbeddedWriter:
     """An embedded model's own mesh over time (muscle_fenics/series.py; rank 0 holds the
-    data): its points' displacements and one cell value per element. fibers.xdmf: polylines
-    with the segment tension (N); membrane.xdmf: the aponeurosis triangles with their strain
-    energy (J)."""
+    data): its points' displacements and one cell value per element, ``value_name`` in the
+    file, ``evaluation`` its key in the step report's evaluations (zeros at the initial state).
+    fibers.xdmf: polylines with the segment tension (N); membrane.xdmf: the aponeurosis
+    triangles with their strain energy (J)."""
 
-    def __init__(self, path: Path, elements, cell_type: str, value_name: str, values, comm,
-                 resume_until: float | None = None):
+    def __init__(self, path: Path, elements, cell_type: str, value_name: str, evaluation: str,
+                 comm, resume_until: float | None = None):
         self.elements = elements
         self.value_name = value_name
-        self.values = values  # () -> per-element array (collective-free)
+        self.evaluation = evaluation
         self.comm = comm
         if resume_until is not None:
             self.series = SeriesWriter.reopen(path, comm, resume_until)
@@ -291,9 +292,11 @@ class EmbeddedWriter:
             elements.elements if root else np.zeros((0, elements.elements.shape[1])),
             cell_type)
 
-    def write(self, t: float, u_local: np.ndarray) -> None:
+    def write(self, t: float, u_local: np.ndarray, evaluations: dict[str, np.ndarray]) -> None:
+        """The state u_local at t with its step report's ``evaluations`` ({}: zeros)."""
         disp = self.elements.positions(u_local) - self.elements.points  # collective
-        values = np.asarray(self.values(), dtype=np.float64)
+        values = np.asarray(evaluations.get(self.evaluation, np.zeros(len(self.elements.elements))),
+                            dtype=np.float64)
         ok = bool(np.all(np.isfinite(disp)) and np.all(np.isfinite(values)))
         if not self.comm.allreduce(ok, op=MPI.LAND):
             raise ValueError(f"refusing to write non-finite {self.value_name} data at t = {t}")

@@ -25,8 +25,11 @@ from petsc4py import PETSc
 
 _prefix_counter = itertools.count()
 
-JIT_PARAMS = {"cffi_extra_compile_args": ["-O2", "-w"]}
-"""Form compilation flags: the generated kernels' unused-variable warnings are silenced."""
+JIT_PARAMS = {"cffi_extra_compile_args": ["-O2", "-w"], "timeout": 600}
+"""Form compilation settings: the generated kernels' unused-variable warnings are silenced;
+a process that finds another compiling the same form into the shared cache (two runs, or
+test workers, started together on a cold cache) waits up to 600 s for it instead of FFCx's
+10 s, after which it would fail with a TimeoutError."""
 
 SNES_REASONS = {
     getattr(PETSc.SNES.ConvergedReason, k): k

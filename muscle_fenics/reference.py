@@ -37,6 +37,7 @@ import dolfinx
 import numpy as np
 import ufl
 
+from muscle_fenics import petsc as mp
 from muscle_fenics.matrix import TISSUES
 
 CENTROID = np.array([[0.25, 0.25, 0.25]])
@@ -78,7 +79,7 @@ class ConformingGrid:
         assert set(self.phi) == set(TISSUES)
         self.n_cells = comm.allreduce(mesh.topology.index_map(3).size_local)
         self.volume = comm.allreduce(dolfinx.fem.assemble_scalar(
-            dolfinx.fem.form(1.0 * ufl.dx(mesh))))
+            dolfinx.fem.form(1.0 * ufl.dx(mesh), jit_params=mp.JIT_PARAMS)))
 
     @classmethod
     def tetrahedra(cls, comm, surface, cell_size: float, is_tendon) -> ConformingGrid:

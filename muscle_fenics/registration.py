@@ -50,7 +50,9 @@ from muscle_fenics.closest import TriangleSearch
 from muscle_fenics.materials import MatrixLaw
 from muscle_fenics.matrix import TISSUES, Matrix
 from muscle_fenics.options import Prealign, RegistrationOptions, Scheme, SolverOptions
-from muscle_fenics.stepper import Physics, StepFailure, Stepper
+from muscle_fenics.solve.problem import Physics
+from muscle_fenics.stepping.report import StepFailure
+from muscle_fenics.stepping.stepper import Stepper
 from muscle_fenics.surface import Surface, vertex_areas
 
 
@@ -263,8 +265,7 @@ def register(disc, muscle, target: Surface, options: RegistrationOptions,
                             options, t)
         except StepFailure as exc:
             # too large a jump in stiffness: back to the last equilibrium, half the step
-            u.x.array[:] = saved
-            stepper.u_n.x.array[:] = saved
+            stepper.reset_to(saved)
             if splits >= MAX_SPLITS:
                 raise RegistrationError(
                     "registration.stiffness", list(options.stiffness),

@@ -21,7 +21,7 @@ import enum
 import tomllib
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from muscle_fenics.architecture import Architecture
@@ -32,24 +32,27 @@ from muscle_fenics.membrane import MembraneForm
 from muscle_fenics.mtu import WireTendon
 from muscle_fenics.muscle import BoundaryKind, LoadKind
 from muscle_fenics.options import (
+    GridOptions,
     ModelKind,
-    Prealign,
-    Preconditioner,
-    ReferenceMesh,
-    Scheme,
-    Volumetric,
+    ReferenceOptions,
+    RegistrationOptions,
+    SolverOptions,
+    cells_check,
+)
+from muscle_fenics.settings import (
+    OptionsTable,
+    SettingError,
+    all_positive,
+    between,
+    non_negative,
+    positive,
+    setting,
+    unit_interval,
 )
 
 
-class SceneError(ValueError):
-    """A scene value that cannot be used; the message names the key path and the value."""
-
-    def __init__(self, key: str, value: object, reason: str):
-        self.key = key
-        self.value = value
-        self.reason = reason
-        shown = value if not isinstance(value, str) else repr(value)
-        super().__init__(f"{key} = {shown}: {reason}" if key else reason)
+class SceneError(SettingError):
+    """A scene value that cannot be used; ``key`` is its full key path."""
 
 
 # ------------------------------------------------------------------ conventions (enums)
@@ -73,150 +76,49 @@ class Tissue(str, enum.Enum):
     TENDON = "tendon"
 
 
-# ------------------------------------------------------------------ field helpers
-def _key(default, doc: str, check=None, length: int | None = None):
-    """A schema field: default, documentation, optional check (value -> reason or None)."""
-    meta = {"doc": doc, "check": check, "length": length}
-    if isinstance(default, (list, dict)):
-        raise TypeError("schema defaults must be immutable")
-    if dataclasses.is_dataclass(default):
-        return field(default_factory=lambda: default, metadata=meta)
-    return field(default=default, metadata=meta)
-
-
-def _positive(v):
-    return None if v > 0 else "must be > 0"
-
-
-def _non_negative(v):
-    return None if v >= 0 else "must be >= 0"
-
-
-def _unit_interval(v):
-    return None if 0.0 <= v <= 1.0 else "must be in [0, 1]"
-
-
-def _at_least(n):
-    def check(v):
-        return None if v >= n else f"must be >= {n}"
-
-    return check
-
-
-def _all_positive(v):
-    return None if all(x > 0 for x in v) else "every entry must be > 0"
-
-
+# ------------------------------------------------------------------ field checks
 def _strain_at_max_force(v):
     return None if v == 0 or 0.005 <= v <= 0.3 else "must be 0 (off) or in [0.005, 0.3]"
-
-
-def _between(lo, hi, why=""):
-    """An integer range check; ``hi`` bounds what this machine class can hold (say why)."""
-    def check(v):
-        if v < lo:
-            return f"must be >= {lo}"
-        return None if v <= hi else f"must be <= {hi}{why}"
-
-    return check
-
-
-class OptionsTable(tuple):
-    """A free table of (key, value-as-string) pairs, validated where it is used
-    (``[solver.petsc]``: muscle_fenics/describe.py against muscle_fenics/petsc.py)."""
-
-
-MAX_CELLS = 200_000
-"""The key's hard bound (≈ 700 k dofs, whose LU factor alone needs ≈ 90 GB); below it, what a
-run may use is decided from the estimate of muscle_fenics/budget.py against the machine."""
-
-
-def _cells_check(v):
-    if isinstance(v, int):
-        return _between(1, MAX_CELLS, " (larger grids exceed the memory of this machine "
-                        "class)")(v)
-    if not all(n >= 1 for n in v):
-        return "every entry must be >= 1"
-    total = 1
-    for n in v:
-        total *= n
-    return None if total <= MAX_CELLS else f"nx·ny·nz = {total} must be <= {MAX_CELLS}"
 
 
 # ------------------------------------------------------------------ sections
 @dataclass(frozen=True, slots=True)
 class GeometrySection:
-    kind: GeometryKind = _key(GeometryKind.MUSCLE, "muscle | box | surface")
-    size: tuple[float, float, float] = _key(
-        (0.03, 0.01, 0.01), "box edge lengths [x, y, z] in m (box)", _all_positive, 3
+    kind: GeometryKind = setting(GeometryKind.MUSCLE, "muscle | box | surface")
+    size: tuple[float, float, float] = setting(
+        (0.03, 0.01, 0.01), "box edge lengths [x, y, z] in m (box)", all_positive, 3
     )
-    length: float = _key(0.10, "muscle length along x, tendon tip to tendon tip, m", _positive)
-    belly_radius: float = _key(0.02, "largest radius of the belly, m", _positive)
-    tendon_radius: float = _key(0.0085, "radius of the tendons, m", _positive)
-    tendon_length: float = _key(
+    length: float = setting(0.10, "muscle length along x, tendon tip to tendon tip, m", positive)
+    belly_radius: float = setting(0.02, "largest radius of the belly, m", positive)
+    tendon_radius: float = setting(0.0085, "radius of the tendons, m", positive)
+    tendon_length: float = setting(
         0.015,
         "length of tendon tissue at each end along x, m (muscle, surface; 0 = all belly)",
-        _non_negative,
+        non_negative,
     )
-    n_axial: int = _key(64, "surface rings along the muscle", _between(4, 4096))
-    n_around: int = _key(48, "surface vertices around each ring", _between(6, 4096))
-    file: str = _key("", "closed triangle surface file read with meshio (surface)")
-    scale: float = _key(1.0, "factor from the surface file's unit to m (1e-3 for mm)", _positive)
-    tendon_files: tuple[str, ...] = _key(
+    n_axial: int = setting(64, "surface rings along the muscle", between(4, 4096))
+    n_around: int = setting(48, "surface vertices around each ring", between(6, 4096))
+    file: str = setting("", "closed triangle surface file read with meshio (surface)")
+    scale: float = setting(1.0, "factor from the surface file's unit to m (1e-3 for mm)", positive)
+    tendon_files: tuple[str, ...] = setting(
         (), "closed surfaces (meshio, m after geometry.scale) of the tendon regions: tissue "
         "inside any of them is tendon (surface; instead of geometry.tendon_length)")
 
 
-@dataclass(frozen=True, slots=True)
-class GridSection:
-    cells: int | tuple[int, int, int] = _key(
-        18,
-        "target number of hexes (the rasteriser picks the spacing), or [nx, ny, nz] (box)",
-        _cells_check,
-        3,
-    )
-    samples: int = _key(
-        8, "sub-samples per direction in each Gauss point's sub-box (volume fractions)",
-        _between(1, 32),
-    )
-    quadrature_points: int = _key(
-        2, "Gauss points per direction of the deviatoric energy: 2 | 3 (finer in cut hexes)",
-        lambda v: None if v in (2, 3) else "must be 2 or 3")
-    volumetric: Volumetric = _key(Volumetric.REDUCED, "reduced (locking-free) | full")
-    offset: tuple[float, float, float] = _key(
-        (0.0, 0.0, 0.0), "shift of the lattice, in fractions of a cell per axis, each in [0, 1)",
-        lambda v: None if all(0.0 <= x < 1.0 for x in v) else "every entry must be in [0, 1)",
-        3,
-    )
-    align_tendons: bool = _key(
-        True, "make the tendon-belly junctions node planes (no hex holds both tissues)"
-    )
-    ghost_penalty: float = _key(
-        0.3, "γ/(μ0 h) of the ghost penalty tying the gradient across the faces of partly "
-        "empty hexes (0: off)", _non_negative)
-    align_sheets: bool = _key(
-        True, "put node planes on the flat aponeuroses normal to y or z (the bipennate "
-        "central sheet): the lattice's shift along that axis is chosen for it")
-    ghost_band: float = _key(
-        0.5, "φ_full in (0, 1]: faces between hexes at least this full of material carry no "
-        "ghost penalty (weight 1 − min φ / φ_full)",
-        lambda v: None if 0.0 < v <= 1.0 else "must be in (0, 1]")
-    energy_sampling: float = _key(
-        1.0, "s in (0, 1]: Ψ_dev at each hex's mean strain plus s × (Gauss rule − one point) "
-        "(Krysl's mean-strain hexahedron; 1: the Gauss rule alone; needs volumetric = "
-        "'reduced')", lambda v: None if 0.0 < v <= 1.0 else "must be in (0, 1]")
+GridSection = GridOptions
+"""``[grid]`` (muscle_fenics/options.py)."""
 
 
 @dataclass(frozen=True, slots=True)
 class LawSection:
     """One matrix law, in Pa (see :class:`muscle_fenics.materials.MatrixLaw`)."""
 
-    C10: float = _key(0.0, "Pa (default: the paper's N/cm² value × 1e4)")
-    C01: float = _key(0.0, "Pa")
-    C20: float = _key(0.0, "Pa")
-    C02: float = _key(0.0, "Pa")
-    C11: float = _key(0.0, "Pa")
-    K: float = _key(0.0, "bulk penalty, Pa", _positive)
+    C10: float = setting(0.0, "Pa (default: the paper's N/cm² value × 1e4)")
+    C01: float = setting(0.0, "Pa")
+    C20: float = setting(0.0, "Pa")
+    C02: float = setting(0.0, "Pa")
+    C11: float = setting(0.0, "Pa")
+    K: float = setting(0.0, "bulk penalty, Pa", positive)
 
     def law(self) -> MatrixLaw:
         return MatrixLaw(self.C10, self.C01, self.C20, self.C02, self.C11, self.K)
@@ -228,54 +130,54 @@ def _law_section(law: MatrixLaw) -> LawSection:
 
 @dataclass(frozen=True, slots=True)
 class MaterialsSection:
-    matrix: Tissue = _key(Tissue.MUSCLE, "law of a box: muscle | tendon (box only)")
-    density: float = _key(1060.0, "mass density, kg/m³", _positive)
-    muscle: LawSection = _key(_law_section(MUSCLE), "muscle belly law (Pa)")
-    tendon: LawSection = _key(_law_section(TENDON), "tendon law (Pa)")
+    matrix: Tissue = setting(Tissue.MUSCLE, "law of a box: muscle | tendon (box only)")
+    density: float = setting(1060.0, "mass density, kg/m³", positive)
+    muscle: LawSection = setting(_law_section(MUSCLE), "muscle belly law (Pa)")
+    tendon: LawSection = setting(_law_section(TENDON), "tendon law (Pa)")
 
 
 @dataclass(frozen=True, slots=True)
 class LoadSection:
-    kind: LoadKind = _key(LoadKind.POINT, "point | area | patch")
-    position: tuple[float, float, float] = _key((0.0, 0.0, 0.0), "point, m (point, patch)",
+    kind: LoadKind = setting(LoadKind.POINT, "point | area | patch")
+    position: tuple[float, float, float] = setting((0.0, 0.0, 0.0), "point, m (point, patch)",
                                                 None, 3)
-    force: tuple[float, float, float] = _key((0.0, 0.0, 0.0), "force, N (point, patch)", None,
+    force: tuple[float, float, float] = setting((0.0, 0.0, 0.0), "force, N (point, patch)", None,
                                              3)
-    radius: float = _key(0.01, "radius of the patch on the muscle surface, m (patch)",
-                         _positive)
-    region_min: tuple[float, float, float] = _key(
+    radius: float = setting(0.01, "radius of the patch on the muscle surface, m (patch)",
+                         positive)
+    region_min: tuple[float, float, float] = setting(
         (-1e30, -1e30, -1e30), "lower corner of the faces' region, m (area)", None, 3
     )
-    region_max: tuple[float, float, float] = _key(
+    region_max: tuple[float, float, float] = setting(
         (1e30, 1e30, 1e30), "upper corner of the faces' region, m (area)", None, 3
     )
-    traction: tuple[float, float, float] = _key(
+    traction: tuple[float, float, float] = setting(
         (0.0, 0.0, 0.0), "traction on the reference faces, Pa (area)", None, 3
     )
 
 
 @dataclass(frozen=True, slots=True)
 class BoundarySection:
-    kind: BoundaryKind | None = _key(
+    kind: BoundaryKind | None = setting(
         None, "roller | clamped (box) | fixed_ends (muscle, surface; the default there)"
     )
-    stretch: float = _key(1.0, "stretch λ imposed at x max (box)", _positive)
-    ramp_time: float | None = _key(
+    stretch: float = setting(1.0, "stretch λ imposed at x max (box)", positive)
+    ramp_time: float | None = setting(
         None, "time over which stretch and loads grow linearly from 0, s (default: from "
         "ramp_start to t_end)",
-        _non_negative,
+        non_negative,
     )
-    ramp_start: float = _key(
-        0.0, "time at which stretch and loads start to grow, s (0 before)", _non_negative)
-    end_depth: float = _key(
+    ramp_start: float = setting(
+        0.0, "time at which stretch and loads start to grow, s (0 before)", non_negative)
+    end_depth: float = setting(
         0.0, "depth of the fixed region at each end beyond the extreme node plane, m",
-        _non_negative,
+        non_negative,
     )
-    loads: tuple[LoadSection, ...] = _key((), "[[boundary.loads]] tables")
-    ends_file: str | None = _key(
+    loads: tuple[LoadSection, ...] = setting((), "[[boundary.loads]] tables")
+    ends_file: str | None = setting(
         None, "CSV end,x,y,z,area_m2 (end: origin | insertion): the held points of fixed_ends "
         "on a rasterised grid, instead of the end caps at the x extremes")
-    insertion_displacement: tuple[float, float, float] = _key(
+    insertion_displacement: tuple[float, float, float] = setting(
         (0.0, 0.0, 0.0), "displacement of the held insertion end (fixed_ends), m, reached "
         "over ramp_time: the muscle–tendon unit stretched or sheared through its tendons",
         None, 3)
@@ -283,33 +185,23 @@ class BoundarySection:
 
 @dataclass(frozen=True, slots=True)
 class ModelSection:
-    kind: ModelKind = _key(ModelKind.EMBEDDED, "embedded | wire | reference")
+    kind: ModelKind = setting(ModelKind.EMBEDDED, "embedded | wire | reference")
 
 
 @dataclass(frozen=True, slots=True)
 class WireSection:
     """The 1D equilibrium muscle–tendon unit (``model.kind = "wire"``, muscle_fenics/mtu.py)."""
 
-    tendon: WireTendon = _key(
+    tendon: WireTendon = setting(
         WireTendon.SCENE, "scene (linear, the scene's tendon stiffness: springs and matrix) | "
         "rigid")
-    fiber_damping: float = _key(
+    fiber_damping: float = setting(
         0.0, "β: a damping force β F0 λ̇/Vvm beside the Hill force (Millard's damped model; "
         "0: none)", lambda v: None if 0 <= v <= 10 else "must be in [0, 10]")
 
 
-@dataclass(frozen=True, slots=True)
-class ReferenceSection:
-    cell_size: float = _key(
-        0.006, "cell size of the reference mesh, m (the O-grid at 6 mm: 4 cells across the "
-        "template square, within 0.4 % of 4.5 mm in peak force)",
-        lambda v: None if v >= 1e-3 else "must be >= 0.001 m (the O-grid has 34 k dofs at 4.5 mm, "
-        "≈ 3e6 at 1 mm: beyond this machine class)")
-    degree: int = _key(2, "displacement degree (2: P2 tetrahedra with one volume constraint "
-                       "per cell, Q2 hexahedra with eight)",
-                       lambda v: None if v in (1, 2) else "must be 1 or 2")
-    mesh: ReferenceMesh = _key(ReferenceMesh.AUTO, "auto | ogrid (structured hexahedra of the "
-                               "typical muscle) | tetrahedra (gmsh, any surface)")
+ReferenceSection = ReferenceOptions
+"""``[reference]`` (muscle_fenics/options.py)."""
 
 
 def _fiber_count(v):
@@ -320,57 +212,57 @@ def _fiber_count(v):
 
 @dataclass(frozen=True, slots=True)
 class FibersSection:
-    architecture: Architecture | None = _key(
+    architecture: Architecture | None = setting(
         None, "parallel | pennate | bipennate (absent: no fibers)"
     )
-    segments_per_fiber: int = _key(20, "equal segments per fiber", _between(1, 10_000))
-    n_fibers: int = _key(
+    segments_per_fiber: int = setting(20, "equal segments per fiber", between(1, 10_000))
+    n_fibers: int = setting(
         0, "number of fibers Nbf (0: insertion area × the reference density)", _fiber_count
     )
-    max_isometric_force: float = _key(
+    max_isometric_force: float = setting(
         0.0, "F0 of the whole muscle, N (0: the reference force per fiber × Nbf)",
-        _non_negative,
+        non_negative,
     )
-    reference_fibers: int = _key(150, "the paper's bipennate fiber count", _between(1, 100_000))
-    reference_force: float = _key(1000.0, "the paper's bipennate F0, N", _positive)
-    margin: float = _key(
+    reference_fibers: int = setting(150, "the paper's bipennate fiber count", between(1, 100_000))
+    reference_force: float = setting(1000.0, "the paper's bipennate F0, N", positive)
+    margin: float = setting(
         0.92, "fibers fill this fraction of the muscle's radius", lambda v: None
         if 0 < v <= 1 else "must be in (0, 1]",
     )
-    force_length: ForceLength = _key(ForceLength.GAUSSIAN, "gaussian | none")
-    force_velocity: ForceVelocity = _key(ForceVelocity.BOUNDED, "bounded | paper | none")
-    fl_width: float = _key(0.5, "b of the Gaussian force-length curve", _positive)
-    max_contraction_velocity: float = _key(10.0, "Vvm, optimal lengths per s", _positive)
-    fv_shape: float = _key(0.3, "Vsh of the force-velocity hyperbola", _positive)
-    eccentric_max: float = _key(
+    force_length: ForceLength = setting(ForceLength.GAUSSIAN, "gaussian | none")
+    force_velocity: ForceVelocity = setting(ForceVelocity.BOUNDED, "bounded | paper | none")
+    fl_width: float = setting(0.5, "b of the Gaussian force-length curve", positive)
+    max_contraction_velocity: float = setting(10.0, "Vvm, optimal lengths per s", positive)
+    fv_shape: float = setting(0.3, "Vsh of the force-velocity hyperbola", positive)
+    eccentric_max: float = setting(
         1.3, "fv for fast lengthening (bounded branch)",
         lambda v: None if v > 1 else "must be > 1",
     )
-    passive: bool = _key(False, "passive fiber force (off in the paper)")
-    rest_stretch: float = _key(
+    passive: bool = setting(False, "passive fiber force (off in the paper)")
+    rest_stretch: float = setting(
         1.0, "fiber stretch λ = L/Lc0 in the rest state (1: Lc0 = the initial length, the "
-        "paper; > 1 starts the fibers on the descending limb)", _positive)
-    file: str | None = _key(
+        "paper; > 1 starts the fibers on the descending limb)", positive)
+    file: str | None = setting(
         None, "polylines (meshio line cells, m) instead of the architecture's template fibers, "
         "each resampled to segments_per_fiber (embedded model)")
 
 
 @dataclass(frozen=True, slots=True)
 class TendonSpringsSection:
-    enabled: bool = _key(False, "embed linear springs along the fiber paths in the tendons")
-    youngs_modulus: float = _key(
-        1.2e9, "Pa (human tendon, Maganaris & Paul 1999; the paper's: 200e3)", _positive)
-    strain_at_max_force: float = _key(
+    enabled: bool = setting(False, "embed linear springs along the fiber paths in the tendons")
+    youngs_modulus: float = setting(
+        1.2e9, "Pa (human tendon, Maganaris & Paul 1999; the paper's: 200e3)", positive)
+    strain_at_max_force: float = setting(
         0.049, "tendon strain at the fibers' F0 (OpenSim's 0.049; humans 0.02-0.06): the "
         "springs get the cross-section that, with the tendon matrix, stretches each tendon "
         "this much at F0 (0: give tendon_springs.cross_section)", _strain_at_max_force)
-    cross_section: float = _key(
+    cross_section: float = setting(
         0.0, "m² per spring, with strain_at_max_force = 0 (0 too: the tendon's cross-section "
-        "shared by the springs, the paper's)", _non_negative,
+        "shared by the springs, the paper's)", non_negative,
     )
-    n_springs: int = _key(24, "springs per tendon", _between(1, 10_000))
-    segments: int = _key(4, "segments per spring", _between(1, 10_000))
-    file: str | None = _key(
+    n_springs: int = setting(24, "springs per tendon", between(1, 10_000))
+    segments: int = setting(4, "segments per spring", between(1, 10_000))
+    file: str | None = setting(
         None, "polylines (meshio line cells, m) instead of straight springs along x (needs "
         "tendon_springs.cross_section)")
 
@@ -379,27 +271,27 @@ class TendonSpringsSection:
 class MembraneSection:
     """The aponeurosis: the architecture's sheets (pennate, bipennate) or a triangle file."""
 
-    enabled: bool = _key(False, "embed the aponeurosis membrane(s)")
-    youngs_modulus: float = _key(200e3, "Pa, along the line of action (the paper: 200 kPa)",
-                                 _positive)
-    transverse_modulus: float = _key(
-        0.0, "Pa, across it (0: equal to youngs_modulus, an isotropic sheet)", _non_negative)
-    law: MembraneForm = _key(MembraneForm.NEO_HOOKEAN, "neo_hookean (compression-stable) | svk "
+    enabled: bool = setting(False, "embed the aponeurosis membrane(s)")
+    youngs_modulus: float = setting(200e3, "Pa, along the line of action (the paper: 200 kPa)",
+                                 positive)
+    transverse_modulus: float = setting(
+        0.0, "Pa, across it (0: equal to youngs_modulus, an isotropic sheet)", non_negative)
+    law: MembraneForm = setting(MembraneForm.NEO_HOOKEAN, "neo_hookean (compression-stable) | svk "
                              "(St Venant–Kirchhoff, the paper's Hookean sheet)")
-    poisson_ratio: float = _key(0.3, "plane-stress Poisson ratio, in [0, 0.5)",
+    poisson_ratio: float = setting(0.3, "plane-stress Poisson ratio, in [0, 0.5)",
                                 lambda v: None if 0 <= v < 0.5 else "must be in [0, 0.5)")
-    thickness: float = _key(1e-3, "m (the paper: 1 mm)", _positive)
-    resolution: tuple[int, int] = _key((12, 6), "[n_u, n_v] triangle-grid cells per sheet",
-                                       lambda v: _cells_check(list(v)), length=2)
-    file: str | None = _key(None, "triangle-mesh file (meshio) instead of the template sheets")
+    thickness: float = setting(1e-3, "m (the paper: 1 mm)", positive)
+    resolution: tuple[int, int] = setting((12, 6), "[n_u, n_v] triangle-grid cells per sheet",
+                                       lambda v: cells_check(list(v)), length=2)
+    file: str | None = setting(None, "triangle-mesh file (meshio) instead of the template sheets")
 
 
 @dataclass(frozen=True, slots=True)
 class RampSection:
-    t0: float = _key(0.0, "s", _non_negative)
-    t1: float = _key(0.1, "s", _non_negative)
-    a0: float = _key(0.0, "activation at t <= t0", _unit_interval)
-    a1: float = _key(1.0, "activation at t >= t1", _unit_interval)
+    t0: float = setting(0.0, "s", non_negative)
+    t1: float = setting(0.1, "s", non_negative)
+    a0: float = setting(0.0, "activation at t <= t0", unit_interval)
+    a1: float = setting(1.0, "activation at t >= t1", unit_interval)
 
 
 def _pair_increasing(v):
@@ -410,25 +302,25 @@ def _pair_increasing(v):
 class EmgSection:
     """Raw EMG → activation (muscle_fenics/emg.py, where the defaults' sources are given)."""
 
-    file: str = _key("", "raw EMG: CSV (time_s, channels...), OpenSim .sto/.mot or C3D ('': "
+    file: str = setting("", "raw EMG: CSV (time_s, channels...), OpenSim .sto/.mot or C3D ('': "
                      "none, the samples come from run --stream)")
-    column: str | None = _key(None, "the channel (default: the first)")
-    mvc: float = _key(0.0, "the MVC envelope peak, in the record's unit (0: from mvc_file, "
-                      "else the record's own peak, with a warning)", _non_negative)
-    mvc_file: str | None = _key(None, "an MVC recording of the same channel")
-    band: tuple[float, float] = _key((20.0, 450.0), "band-pass Butterworth edges, Hz",
+    column: str | None = setting(None, "the channel (default: the first)")
+    mvc: float = setting(0.0, "the MVC envelope peak, in the record's unit (0: from mvc_file, "
+                      "else the record's own peak, with a warning)", non_negative)
+    mvc_file: str | None = setting(None, "an MVC recording of the same channel")
+    band: tuple[float, float] = setting((20.0, 450.0), "band-pass Butterworth edges, Hz",
                                      _pair_increasing, 2)
-    lowpass: float = _key(6.0, "envelope low-pass cut-off, Hz", _positive)
-    order: int = _key(4, "Butterworth order of both filters", _between(1, 12))
-    causal: bool = _key(False, "forward filters only (what a live stream allows); false: "
+    lowpass: float = setting(6.0, "envelope low-pass cut-off, Hz", positive)
+    order: int = setting(4, "Butterworth order of both filters", between(1, 12))
+    causal: bool = setting(False, "forward filters only (what a live stream allows); false: "
                         "zero-phase")
-    dynamics: Dynamics = _key(Dynamics.ZAJAC, "zajac | buchanan | none")
-    activation_time: float = _key(0.015, "τ_act of zajac, s", _positive)
-    deactivation_time: float = _key(0.050, "τ_deact of zajac, s", _positive)
-    gamma: tuple[float, float] = _key((-0.95, -0.95), "γ1, γ2 of buchanan (at rate)", None, 2)
-    delay: float = _key(0.010, "electromechanical delay of buchanan, s", _non_negative)
-    shape_factor: float = _key(-1.5, "A of buchanan, in (-3, 0)")
-    rate: float = _key(1000.0, "buchanan's sampling rate, Hz", _positive)
+    dynamics: Dynamics = setting(Dynamics.ZAJAC, "zajac | buchanan | none")
+    activation_time: float = setting(0.015, "τ_act of zajac, s", positive)
+    deactivation_time: float = setting(0.050, "τ_deact of zajac, s", positive)
+    gamma: tuple[float, float] = setting((-0.95, -0.95), "γ1, γ2 of buchanan (at rate)", None, 2)
+    delay: float = setting(0.010, "electromechanical delay of buchanan, s", non_negative)
+    shape_factor: float = setting(-1.5, "A of buchanan, in (-3, 0)")
+    rate: float = setting(1000.0, "buchanan's sampling rate, Hz", positive)
 
 
 @dataclass(frozen=True, slots=True)
@@ -437,108 +329,61 @@ class ActivationSection:
     or an OpenSim .sto/.mot column, linearly interpolated, held constant outside its range)
     or ``emg`` (a raw EMG record processed to activation)."""
 
-    constant: float | None = _key(None, "a(t) = constant, in [0, 1] (default 0)", _unit_interval)
-    ramp: RampSection | None = _key(None, "{t0, t1, a0, a1}: linear from a0 to a1")
-    file: str | None = _key(None, "CSV with columns time_s,activation, or OpenSim .sto/.mot")
-    column: str | None = _key(None, "the column of a .sto/.mot file (default: the first "
+    constant: float | None = setting(None, "a(t) = constant, in [0, 1] (default 0)", unit_interval)
+    ramp: RampSection | None = setting(None, "{t0, t1, a0, a1}: linear from a0 to a1")
+    file: str | None = setting(None, "CSV with columns time_s,activation, or OpenSim .sto/.mot")
+    column: str | None = setting(None, "the column of a .sto/.mot file (default: the first "
                               "after time)")
-    emg: EmgSection | None = _key(None, "[activation.emg]: raw EMG processed to activation")
+    emg: EmgSection | None = setting(None, "[activation.emg]: raw EMG processed to activation")
 
 
 @dataclass(frozen=True, slots=True)
-class SolverSection:
-    scheme: Scheme = _key(Scheme.LINEARIZED, "linearized | newton | quasistatic")
-    dt: float = _key(1e-3, "time step, s", _positive)
-    t_end: float = _key(0.1, "end time, s", _positive)
-    pc: Preconditioner = _key(Preconditioner.AUTO, "auto | jacobi | sor | gamg | lu")
-    ksp_max_it: int = _key(50, "MINRES iteration cap (the paper: 50)", _between(1, 100_000))
-    pc_lag: int = _key(
-        0, "rebuild the LU factorisation every pc_lag-th Newton iteration, across steps, and "
-        "solve with GMRES (1: every iteration, MINRES; 0: automatic — every iteration up to "
-        "500 dofs, above that reused until a solve takes more than pc_rebuild_its iterations)",
-        _between(0, 1000))
-    pc_rebuild_its: int = _key(
-        12, "with a reused factorisation (pc_lag = 0, > 500 dofs): rebuild it after a GMRES "
-        "solve that took more iterations", _between(1, 1000))
-    petsc: OptionsTable = _key(
-        OptionsTable(), "[solver.petsc]: PETSc options of the step's solvers, e.g. "
-        "{ksp_type = \"cg\", pc_type = \"gamg\"} (keys: ksp_type, pc_type, ksp_rtol, ksp_atol, "
-        "ksp_max_it, ksp_norm_type, ksp_gmres_restart, ksp_initial_guess_nonzero and the "
-        "families pc_factor_*, pc_gamg_*, pc_hypre_*, pc_mg_*, mg_levels_*, mg_coarse_*, "
-        "mat_mumps_*, pc_asm_*, sub_*, pc_sor_*, ksp_chebyshev_*)")
-    ksp_rtol: float = _key(1e-8, "MINRES relative tolerance (the paper: 1e-8)", _positive)
-    newton_forcing: float = _key(
-        1e-4, "relative tolerance of Newton's linear solves with a kept factorisation in the "
-        "dynamic schemes (inexact Newton; the linearized step, quasistatic and fresh "
-        "factorisations solve to ksp_rtol)",
-        _between(1e-14, 0.5))
-    newton_max_it: int = _key(25, "Newton iteration cap (newton, quasistatic)",
-                              _between(1, 1000))
-    newton_rtol: float = _key(1e-9, "Newton relative residual tolerance (of the step's first "
-                              "residual)", _positive)
-    newton_atol: float = _key(1e-9, "Newton absolute residual tolerance, N", _positive)
-    max_cutbacks: int = _key(6, "times a failed step is retried with dt halved",
-                             _between(0, 50))
-    rayleigh_mass: float = _key(0.0, "Rayleigh damping α (C = αM + βK), 1/s", _non_negative)
-    rayleigh_stiffness: float = _key(0.0, "Rayleigh damping β, s", _non_negative)
-    max_residual_growth: float = _key(
-        3.0, "a linearized step that multiplies the residual by more is rejected (0: off)",
-        _non_negative,
-    )
-    newton_fallback: bool = _key(
-        True, "a rejected linearized step is solved by Newton before dt is cut back")
+class SolverSection(SolverOptions):
+    """``[solver]``: the run's time grid and the step's solve (muscle_fenics/options.py)."""
+
+    dt: float = setting(1e-3, "time step, s", positive)
+    t_end: float = setting(0.1, "end time, s", positive)
 
 
 @dataclass(frozen=True, slots=True)
 class OutputSection:
-    fields_every: int = _key(
-        1, "write fields.xdmf every this many steps (0: only the initial state)", _non_negative
+    fields_every: int = setting(
+        1, "write fields.xdmf every this many steps (0: only the initial state)", non_negative
     )
-    checkpoint_every: int = _key(
+    checkpoint_every: int = setting(
         0, "write a checkpoint every this many steps, for `run --resume` (0: only when "
-        "interrupted)", _non_negative)
-
-
-def _stiffness_pair(v):
-    return None if 0 < v[0] <= v[1] else "must be [β0, β1] with 0 < β0 <= β1"
+        "interrupted)", non_negative)
 
 
 @dataclass(frozen=True, slots=True)
-class RegistrationSection:
-    """``muscle-fenics register``: the generic model deformed onto a target surface."""
+class RegistrationSection(RegistrationOptions):
+    """``muscle-fenics register``: the generic model deformed onto a target surface
+    (muscle_fenics/options.py), and the target."""
 
-    target: str | None = _key(None, "closed target surface (meshio: STL, OBJ, PLY, VTK, VTU)")
-    scale: float = _key(1.0, "factor from the target file's unit to m (1e-3 for mm)", _positive)
-    prealign: Prealign = _key(Prealign.PRINCIPAL_AXES, "none | principal_axes")
-    stages: int = _key(6, "stiffness stages", _between(1, 100))
-    stiffness: tuple[float, float] = _key(
-        (0.3, 300.0), "[β0, β1]: attraction stiffness per unit area of the first and last "
-        "stage, in units of μ0/h (geometric in between)", _stiffness_pair, 2)
-    icp_iterations: int = _key(3, "closest-point updates (solves) per stage", _between(1, 100))
-    symmetric: bool = _key(True, "also pull the target's vertices onto the generic surface")
-    poisson_ratio: float = _key(
-        0.3, "ν of the compressible neo-Hookean regulariser (each tissue's μ0)",
-        lambda v: None if 0 <= v < 0.5 else "must be in [0, 0.5)")
+    target: str | None = setting(None, "closed target surface (meshio: STL, OBJ, PLY, VTK, "
+                                 "VTU)")
+    scale: float = setting(1.0, "factor from the target file's unit to m (1e-3 for mm)",
+                           positive)
 
 
 @dataclass(frozen=True, slots=True)
 class Scene:
     """A validated, frozen scene. ``path`` is the file it came from (None if built in code)."""
 
-    geometry: GeometrySection = _key(GeometrySection(), "[geometry]")
-    model: ModelSection = _key(ModelSection(), "[model]")
-    reference: ReferenceSection = _key(ReferenceSection(), "[reference]")
-    wire: WireSection = _key(WireSection(), "[wire]")
-    grid: GridSection = _key(GridSection(), "[grid]")
-    materials: MaterialsSection = _key(MaterialsSection(), "[materials]")
-    boundary: BoundarySection = _key(BoundarySection(), "[boundary]")
-    fibers: FibersSection = _key(FibersSection(), "[fibers]")
-    tendon_springs: TendonSpringsSection = _key(TendonSpringsSection(), "[tendon_springs]")
-    membrane: MembraneSection = _key(MembraneSection(), "[membrane]")
-    activation: ActivationSection = _key(ActivationSection(), "[activation]")
-    solver: SolverSection = _key(SolverSection(), "[solver]")
-    output: OutputSection = _key(OutputSection(), "[output]")
-    registration: RegistrationSection = _key(RegistrationSection(), "[registration]")
+    geometry: GeometrySection = setting(GeometrySection(), "[geometry]")
+    model: ModelSection = setting(ModelSection(), "[model]")
+    reference: ReferenceSection = setting(ReferenceSection(), "[reference]")
+    wire: WireSection = setting(WireSection(), "[wire]")
+    grid: GridSection = setting(GridSection(), "[grid]")
+    materials: MaterialsSection = setting(MaterialsSection(), "[materials]")
+    boundary: BoundarySection = setting(BoundarySection(), "[boundary]")
+    fibers: FibersSection = setting(FibersSection(), "[fibers]")
+    tendon_springs: TendonSpringsSection = setting(TendonSpringsSection(), "[tendon_springs]")
+    membrane: MembraneSection = setting(MembraneSection(), "[membrane]")
+    activation: ActivationSection = setting(ActivationSection(), "[activation]")
+    solver: SolverSection = setting(SolverSection(), "[solver]")
+    output: OutputSection = setting(OutputSection(), "[output]")
+    registration: RegistrationSection = setting(RegistrationSection(), "[registration]")
     path: Path | None = None
 
     @property
@@ -664,7 +509,13 @@ def _build(cls, table: dict, prefix: str, base=None):
             if reason:
                 raise SceneError(path, table[name], reason)
         kwargs[name] = value
-    return cls(**kwargs) if base is None else dataclasses.replace(base, **kwargs)
+    try:
+        return cls(**kwargs) if base is None else dataclasses.replace(base, **kwargs)
+    except SceneError:
+        raise
+    except SettingError as exc:  # a check of the section's own dataclass (its fields' keys)
+        path = f"{prefix}.{exc.key}" if prefix else exc.key
+        raise SceneError(path, exc.value, exc.reason) from None
 
 
 def _cross_checks(scene: Scene) -> None:
@@ -686,10 +537,6 @@ def _cross_checks(scene: Scene) -> None:
                          "the x node planes sit on the tendon–belly junctions "
                          "(grid.align_tendons = true): only y and z shift; set "
                          "grid.align_tendons = false to shift x")
-    if scene.grid.energy_sampling < 1.0 and scene.grid.volumetric != Volumetric.REDUCED:
-        raise SceneError("grid.energy_sampling", scene.grid.energy_sampling,
-                         "samples Ψ_dev at the one volumetric point per hex: it needs "
-                         "grid.volumetric = 'reduced'")
     if box and any(scene.grid.offset):
         raise SceneError("grid.offset", list(scene.grid.offset),
                          "a box's lattice is laid on the box (its faces are the supports)")

@@ -38,7 +38,9 @@ from muscle_fenics.muscle import FiberModel, Muscle
 from muscle_fenics.options import Scheme
 from muscle_fenics.output import EmbeddedWriter, FieldsWriter, ForcesWriter, write_summary
 from muscle_fenics.scene import Scene, SceneError
-from muscle_fenics.stepper import MassLumping, Physics, StepFailure, Stepper
+from muscle_fenics.solve.problem import MassLumping, Physics
+from muscle_fenics.stepping.report import StepFailure
+from muscle_fenics.stepping.stepper import Stepper
 
 
 @dataclass
@@ -103,15 +105,12 @@ class Simulation:
         fields = FieldsWriter(out / "fields.xdmf", self.disc.cells, self.u, until)
         embedded_out = []
         if self.fibers:
-            fib = self.fibers
-            embedded_out.append(EmbeddedWriter(out / "fibers.xdmf", fib.lines, "line",
-                                               "tension_N", lambda: fib.last_tension, comm,
-                                               until))
+            embedded_out.append(EmbeddedWriter(out / "fibers.xdmf", self.fibers.lines, "line",
+                                               "tension_N", "fiber_tension_N", comm, until))
         if self.membrane:
-            mem = self.membrane
-            embedded_out.append(EmbeddedWriter(out / "membrane.xdmf", mem.elements, "triangle",
-                                               "strain_energy_J", mem.last_energy, comm,
-                                               until))
+            embedded_out.append(EmbeddedWriter(out / "membrane.xdmf", self.membrane.elements,
+                                               "triangle", "strain_energy_J",
+                                               "membrane_energy_J", comm, until))
         summary = self._summary_base(n_target)
         k_start, peak, final, n_steps = 0, 0.0, 0.0, 0
         if progress_at is not None:
@@ -142,7 +141,7 @@ class Simulation:
             if progress_at is None:
                 fields.write(0.0)
                 for w in embedded_out:
-                    w.write(0.0, self.u.x.array)
+                    w.write(0.0, self.u.x.array, {})
             for k in range(k_start, n_target):
                 signal_name = stop.agreed(comm)
                 if signal_name:
@@ -177,7 +176,7 @@ class Simulation:
                 if every and ((k + 1) % every == 0 or k + 1 == n_target):
                     fields.write(t1)
                     for w in embedded_out:
-                        w.write(t1, self.u.x.array)
+                        w.write(t1, self.u.x.array, self.stepper.accepted_evaluations)
                 if bar:
                     bar.update(1)
                 if p.checkpoint_every and (k + 1) % p.checkpoint_every == 0 \
@@ -203,9 +202,9 @@ class Simulation:
             events = mp.event_times(comm)
             summary.update(
                 petsc_events_s={k: v - events_before[k] for k, v in events.items()},
-                preconditioner_rebuilds=self.stepper.total_rebuilds,
+                preconditioner_rebuilds=self.stepper.solver.total_rebuilds,
                 capped_linear_solves=self.stepper.total_capped,
-                factorisation_reused=self.stepper.reuse,
+                factorisation_reused=self.stepper.solver.reuse,
             )
             summary.update(
                 n_steps=n_steps, t_reached_s=float(times[min(k, n_target)]), wall_s=wall,

@@ -1,5 +1,7 @@
 """Shared test helpers, DOLFINx style: reductions through comm.allreduce, a skip_in_parallel
-marker, and the suite also runs under ``mpirun -n 2`` (``make test-mpi``)."""
+marker (and its counterpart ``parallel_only`` for tests that compare the ranks of COMM_WORLD
+with one rank, trivially equal serially), and the suite also runs under ``mpirun -n 2``
+(``make test-mpi``)."""
 
 from __future__ import annotations
 
@@ -15,11 +17,11 @@ SCENES = ROOT / "demos" / "scenes"
 
 
 def pytest_collection_modifyitems(config, items):
-    if MPI.COMM_WORLD.size == 1:
-        return
-    skip = pytest.mark.skip(reason="serial-only test (skip_in_parallel)")
+    serial = MPI.COMM_WORLD.size == 1
+    marker = "parallel_only" if serial else "skip_in_parallel"
+    skip = pytest.mark.skip(reason=f"{'parallel' if serial else 'serial'}-only test ({marker})")
     for item in items:
-        if "skip_in_parallel" in item.keywords:
+        if marker in item.keywords:
             item.add_marker(skip)
 
 
@@ -45,9 +47,16 @@ def raster_for(scene):
     return raster_of(p.muscle, p.grid)
 
 
+MPI_RUNTIME_PREFIXES = ("OMPI_", "PMIX_", "ORTE_", "OPAL_", "PRTE_")
+"""What Open MPI's runtime puts into a process' environment (a singleton MPI_Init in the
+pytest-xdist controller hands it on to its workers): a child ``mpirun`` that inherits it
+exits 1 without a word, a child CLI would join the wrong runtime."""
+
+
 def cli_env() -> dict:
-    """Environment for running the CLI in a subprocess with this interpreter."""
-    env = dict(os.environ)
+    """Environment for running the CLI (or mpirun) in a subprocess with this interpreter: this
+    process' own, without the MPI runtime's variables, so that the child starts its own."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(MPI_RUNTIME_PREFIXES)}
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
@@ -96,13 +105,14 @@ def jacobian_errors(stepper, x0, w, epsilons, comm) -> list[float]:
     import numpy as np
 
     def residual(x):
-        b = stepper.b.duplicate()
-        stepper._F(None, x, b)
+        b = stepper.problem.b.duplicate()
+        stepper.problem.residual(x, b)
         return b.array.copy()
 
-    stepper._J(None, x0, stepper.A, stepper.A)
-    jw = stepper.A.createVecLeft()
-    stepper.A.mult(w, jw)
+    A = stepper.solver.A
+    stepper.problem.jacobian(x0, A)
+    jw = A.createVecLeft()
+    A.mult(w, jw)
     errors = []
     for eps in epsilons:
         xp, xm = x0.copy(), x0.copy()

@@ -22,7 +22,7 @@ PULL = ["activation.constant=1.0", "boundary.ramp_time=0.005", "solver.t_end=0.0
         "boundary.loads=[{kind='point', position=[0.05, 0.0, 0.0], force=[1000.0, 0.0, 0.0]}]"]
 CASES = {
     # name: (scene, overrides, the outcome measured and pinned: "ok", or "failed" with a
-    # message, "ok|failed" at an edge; a case that changes outcome is a change to look at)
+    # message; a case that changes outcome is a change to look at)
     "activation 0": ("parallel", ["activation.constant=0.0"], "ok"),
     "activation 1": ("parallel", ["activation.constant=1.0"], "ok"),
     "0 → 1 within one step (linearized)": (
@@ -54,10 +54,11 @@ CASES = {
         "parallel", [*PULL, "fibers.force_velocity=paper", "solver.scheme=newton"], "ok"),
     "fast lengthening at the fv pole, 1000 N axial pull (linearized)": (
         "parallel", [*PULL, "fibers.force_velocity=paper"], "failed"),
-    # at the edge: completes with 109 of 114 steps cut back on one machine, stops on another
-    # (the same code; round-off of the BLAS decides): either outcome, cleanly
-    "fast lengthening, bounded fv, 1000 N axial pull (linearized)": (
-        "parallel", PULL, "ok|failed"),
+    # at Δt = 5 ms this case sits at an edge (it completed with 109 of 114 steps cut back on
+    # one machine and stopped on another: round-off of the BLAS decided); at 1 ms it completes
+    # (27 steps by the Newton fallback, measured)
+    "fast lengthening, bounded fv, 1000 N axial pull (linearized, Δt = 1 ms)": (
+        "parallel", [*PULL, "solver.dt=0.001"], "ok"),
     "large transverse pull (200 N)": (
         "muscle", ["boundary.loads=[{kind='point', position=[0.05, 0.0, 0.0], "
                    "force=[0.0, 200.0, 0.0]}]"], "ok"),
@@ -82,7 +83,7 @@ def test_extreme_case_converges_or_stops_cleanly(name, tmp_path):
     print(f"\n[envelope] {name}: {summary['status']}, {summary['n_steps']} steps "
           f"({cut} cut back), peak {summary['peak_tendon_force_N']:.4g} N; "
           f"{summary['message'][:120]}")
-    assert summary["status"] in expected.split("|"), summary["message"]
+    assert summary["status"] == expected, summary["message"]
     if summary["status"] == "failed":  # a clean stop: where and why
         assert "failed after" in summary["message"] and "t = " in summary["message"]
     assert np.isfinite(summary["peak_tendon_force_N"])
@@ -127,9 +128,9 @@ def test_hexes_with_vanishing_volume_fraction(scheme, monkeypatch, tmp_path):
     """Four belly-periphery hexes of the 104-hex grid (no fiber point in them) thinned to
     φ = 1e-2, 1e-4, 1e-6: their nodes' stiffness and mass scale with φ (near-singular).
     Every run converges without a warning, and the force tends to a limit as φ → 0 (the
-    hexes' material removed); the linearized scheme may instead stop cleanly (measured: at
-    φ = 1e-4, MINRES finds the Jacobian indefinite). Without fv: with it, the linearized
-    scheme fails on this grid whatever the fractions (docs/findings.md)."""
+    hexes' material removed), the linearized scheme's too (its Newton fallback takes the
+    steps whose one iteration fails). Without fv: with it, the linearized scheme once failed
+    on this grid whatever the fractions (docs/findings.md)."""
     overrides = THIN + [f"solver.scheme={scheme}", "grid.cells=80", "fibers.force_velocity=none"]
     if scheme == "quasistatic":
         overrides.append("solver.dt=0.01")
@@ -148,12 +149,6 @@ def test_hexes_with_vanishing_volume_fraction(scheme, monkeypatch, tmp_path):
             sim = build(load_scene(SCENES / "parallel.toml", overrides))
         assert sim.warnings == []
         summary = sim.run(tmp_path / f"{phi:g}", progress=False)
-        if scheme == "linearized" and summary["status"] == "failed":
-            # the thinned hexes strain further and lose ellipticity (MINRES: indefinite);
-            # the run stops cleanly with what it wrote
-            assert "failed after" in summary["message"]
-            print(f"\n[envelope] thin hexes, linearized, φ = {phi:g}: {summary['message']}")
-            return
         assert summary["status"] == "ok", summary["message"]
         forces.append(summary["final_tendon_force_N"])
     print(f"\n[envelope] thin hexes, {scheme}: F(φ = 1e-2, 1e-4, 1e-6) = "
@@ -165,8 +160,9 @@ def test_hexes_with_vanishing_volume_fraction(scheme, monkeypatch, tmp_path):
 @pytest.mark.skip_in_parallel
 def test_fibers_in_nearly_empty_hexes_are_reported(monkeypatch, tmp_path):
     """Hexes that hold fiber points thinned to φ = 1e-6: the fibers pull on nodes almost no
-    matrix holds. The build says so (summary ``warnings``), and the run either converges or
-    stops with a clear message; nothing non-finite reaches forces.csv."""
+    matrix holds. The build says so (summary ``warnings``), the quasi-static run converges,
+    nothing non-finite reaches forces.csv, and the held force at a = 1 is that of fibers
+    that may shorten only: above half F0 and at most F0 (fv = 1, fl <= 1)."""
     plain = build(load_scene(SCENES / "parallel.toml", THIN))
     r = plain.disc.cells.raster
     rows = np.unique(_lattice_rows(r, plain.fibers.fibers.points))
@@ -183,8 +179,9 @@ def test_fibers_in_nearly_empty_hexes_are_reported(monkeypatch, tmp_path):
     assert all(np.all(np.isfinite(forces[k])) for k in forces.dtype.names)
     print(f"\n[envelope] fibers in φ = 1e-6 hexes (quasi-static): {summary['status']}; "
           f"{summary['message'][:120]}")
-    if summary["status"] == "failed":
-        assert "failed after" in summary["message"]
+    assert summary["status"] == "ok", summary["message"]
+    F0 = sim.muscle.fibers.F0
+    assert 0.5 * F0 < summary["final_tendon_force_N"] <= F0 * (1 + 1e-9)
 
 
 def _mechanical_energy(sim, energy_form) -> float:
@@ -196,8 +193,8 @@ def _mechanical_energy(sim, energy_form) -> float:
     from scipy.special import erf
 
     st = sim.stepper
-    n = len(st.mass.array)
-    ke = 0.5 * float(np.sum(st.mass.array * st.v_n.x.array[:n] ** 2))
+    n = len(st.problem.mass.array)
+    ke = 0.5 * float(np.sum(st.problem.mass.array * st.v_n.x.array[:n] ** 2))
     psi = energy_form.assemble_scalar()
     total = sim.comm.allreduce(ke + psi)
     u = sim.u.x.array
@@ -220,7 +217,7 @@ def _mechanical_energy(sim, energy_form) -> float:
             total += float(np.sum(0.5 * term.EA * L0 * (lam - 1.0) ** 2))
         else:
             b = term.law.fl_width
-            a = float(term.activation(st.t_new))
+            a = float(term.activation(st.problem.t_new))
             total += float(np.sum(a * term.fmax * L0 * b * sqrt(pi) / 2
                                   * erf((lam - 1.0) / b)))
     return total

@@ -117,6 +117,7 @@ def _clamped_force(cells, volumetric):
 
 
 @pytest.mark.slow
+@pytest.mark.skip_in_parallel  # a rate of the discretisation; 2 ranks = serial is tested apart
 def test_clamped_block_converges_at_the_order_of_its_edge_singularity():
     """The clamped block's reaction with reduced volumetric integration: the clamped edges
     carry a stress singularity (the displacement goes like r^α there, α ≈ 0.5–0.6), which caps

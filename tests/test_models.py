@@ -39,7 +39,7 @@ def test_only_the_named_models_are_assembled_and_clocked(name, tmp_out):
     assert sorted(sim.models) == sorted(expected)
     terms = {t.name for t in sim.stepper.physics.vector_terms + sim.stepper.physics.loads}
     assert terms == set(expected) - {"matrix", "inertia"}
-    assert (sim.stepper.mass is None) == ("inertia" not in expected)
+    assert (sim.stepper.problem.mass is None) == ("inertia" not in expected)
     assert (sim.membrane is None) == ("membrane" not in expected)
     summary = sim.run(tmp_out, progress=False)
     assert summary["status"] == "ok"

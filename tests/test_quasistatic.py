@@ -1,6 +1,6 @@
-"""Quasi-static continuation (muscle_fenics/stepper.py) and the transverse patch load: full
-activation from rest in one output step, the equilibrium a long damped dynamic run settles
-to, sub-steps reported, bad patches rejected, 2 ranks equal serial."""
+"""Quasi-static continuation (muscle_fenics/stepping/continuation.py) and the transverse patch
+load: full activation from rest in one output step, the equilibrium a long damped dynamic run
+settles to, sub-steps reported, bad patches rejected, 2 ranks equal serial."""
 
 from __future__ import annotations
 

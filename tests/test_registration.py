@@ -68,7 +68,8 @@ def test_attraction_tangent_matches_central_differences():
     from muscle_fenics.matrix import Matrix
     from muscle_fenics.options import ModelKind, Scheme, SolverOptions
     from muscle_fenics.registration import regulariser_laws
-    from muscle_fenics.stepper import Physics, Stepper
+    from muscle_fenics.solve.problem import Physics
+    from muscle_fenics.stepping.stepper import Stepper
 
     scene = load_scene(SCENES / "parallel.toml", ["grid.cells=8"])
     p = plan(scene)
@@ -184,6 +185,7 @@ def test_identity_registration_gives_the_generic_force(tmp_path):
                       rtol=1e-6)
 
 
+@pytest.mark.parallel_only
 def test_two_ranks_equal_serial(tmp_path_factory):
     """The registration on COMM_WORLD (two ranks under mpirun) and on COMM_SELF give the same
     registered surface."""

@@ -9,7 +9,8 @@ from conftest import SCENES, cli_command, cli_env
 
 from muscle_fenics.cli import main
 from muscle_fenics.materials import MUSCLE, N_PER_CM2
-from muscle_fenics.scene import SceneError, Scheme, load_scene, scene_from_dict
+from muscle_fenics.options import Scheme
+from muscle_fenics.scene import SceneError, load_scene, scene_from_dict
 
 BOX = """
 [geometry]

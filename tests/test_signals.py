@@ -25,10 +25,10 @@ def test_signal_ends_the_run_cleanly(sig, code, tmp_path):
         "--set", "solver.t_end=100.0", "--set", "output.fields_every=5"),
         env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline:  # wait until steps are being written
+    while time.time() < deadline:  # wait until more than 20 steps are written (+ the header)
         rows = (out / "forces.csv").read_text().count("\n") if (out / "forces.csv").exists() \
             else 0
-        if rows > 20:
+        if rows > 21:
             break
         time.sleep(0.2)
     proc.send_signal(sig)

@@ -41,7 +41,7 @@ def test_a_reused_factorisation_gives_the_fresh_one_s_solution(tmp_out):
     exact, _, _ = _forces("parallel.toml", ["grid.cells=300", "solver.pc_lag=1"],
                           tmp_out / "exact")
     reused, summary, sim = _forces("parallel.toml", ["grid.cells=300"], tmp_out / "reused")
-    assert sim.n_dofs > 1000 and sim.stepper.reuse
+    assert sim.n_dofs > 1000 and sim.stepper.solver.reuse
     assert summary["preconditioner_rebuilds"] < summary["newton_iterations"]
     assert np.max(np.abs(reused - exact)) <= 1e-8 * np.max(np.abs(exact))
 
@@ -60,7 +60,7 @@ def test_petsc_options_give_lus_solution(petsc, tmp_out):
                                   tmp_out / "other")
     assert np.max(np.abs(other - exact)) <= 1e-7 * np.max(np.abs(exact))
     if "gamg" in petsc or "hypre" in petsc:
-        assert sim.stepper.A.getNearNullSpace().getVecs()  # the rigid-body modes are on
+        assert sim.stepper.solver.A.getNearNullSpace().getVecs()  # the rigid-body modes are on
 
 
 @pytest.mark.skip_in_parallel
@@ -73,7 +73,7 @@ def test_the_factorisation_by_size(cells):
     sim = build(load_scene(SCENES / "pennate.toml", [*NEWTON, f"grid.cells={cells}"]))
     sim.stepper.warm_up()
     sim.stepper.advance(0.0, 0.005)  # PETSc sets the PC up at the first solve
-    pc = sim.stepper.snes.getKSP().getPC()
+    pc = sim.stepper.solver.snes.getKSP().getPC()
     expected = "mumps" if sim.n_dofs > MUMPS_ABOVE else "petsc"
     assert pc.getFactorSolverType() == expected
 
@@ -83,7 +83,7 @@ def test_petscs_lu_and_mumps_give_the_same_steps(tmp_out):
     with PETSc's default ordering (nested dissection): the same Newton solutions."""
     sets = ["grid.cells=80", "solver.t_end=0.02"]
     rcm, _, sim = _forces("pennate.toml", sets, tmp_out / "rcm")
-    assert MPI.COMM_WORLD.size > 1 or sim.stepper.snes.getKSP().getPC() \
+    assert MPI.COMM_WORLD.size > 1 or sim.stepper.solver.snes.getKSP().getPC() \
         .getFactorSolverType() == "petsc"
     for name, petsc in (("mumps", '{pc_factor_mat_solver_type="mumps"}'),  # on the default LU
                         ("nd", '{pc_factor_mat_ordering_type="nd"}')):
@@ -105,7 +105,7 @@ def test_the_line_search_is_a_scene_choice(tmp_out):
 
     view = tmp_out / "snes.txt"
     viewer = PETSc.Viewer().createASCII(str(view))
-    sim.stepper.snes.view(viewer)
+    sim.stepper.solver.snes.view(viewer)
     viewer.destroy()
     assert "type: cp" in view.read_text()
 

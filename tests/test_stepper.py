@@ -18,7 +18,8 @@ from muscle_fenics.materials import MUSCLE
 from muscle_fenics.options import Scheme, SolverOptions
 from muscle_fenics.scene import load_scene, scene_from_dict
 from muscle_fenics.simulation import build
-from muscle_fenics.stepper import Physics, Stepper
+from muscle_fenics.solve.problem import Physics
+from muscle_fenics.stepping.stepper import Stepper
 
 
 class _ConstantPointForce:
