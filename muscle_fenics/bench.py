@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from muscle_fenics.run.driver import Observer
+
 SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
 PROTOCOL = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.2",
             "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "output.fields_every=0"]
@@ -60,33 +62,27 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     """Step a scene to its t_end in memory (no output files): force over time, probe
     displacements at the end, timings; a step failure ends it with ``status = "failed"``."""
     from muscle_fenics.probes import probe
+    from muscle_fenics.run.driver import drive
+    from muscle_fenics.run.timegrid import time_grid
     from muscle_fenics.scene import load_scene
     from muscle_fenics.simulation import build
-    from muscle_fenics.stepping.report import StepFailure
 
     scene = load_scene(path, overrides)
     t0 = time.perf_counter()
     sim = build(scene, comm)
     sim.stepper.warm_up()  # numba's kernels load (or compile) here, not in the first step
     setup = time.perf_counter() - t0
-    n = round(scene.solver.t_end / scene.solver.dt)
-    times, forces, iterations = [], [], []
-    insertion = None  # the last accepted step's insertion force vector
-    status, message = "ok", ""
+    grid = time_grid(scene.solver.t_end, scene.solver.dt)
+    record = _InMemory(sim.boundary.end_force_vectors)
     t0 = time.perf_counter()
-    try:
-        for k in range(n):
-            reports = sim.stepper.advance(k * scene.solver.dt, (k + 1) * scene.solver.dt)
-            iterations.append(sum(rep.newton_iterations for rep in reports))
-            for rep in reports:
-                times.append(rep.t)
-                insertion = sim.boundary.end_force_vectors(rep.internal_force, rep.u)[
-                    "insertion"]
-                forces.append(float(insertion[0]))  # the insertion's x: positive in tension
-    except StepFailure as exc:
-        status, message = "failed", str(exc)
-        n = max(len(times), 1)
+    outcome = drive(sim.stepper, grid, 0, [record], None, sim.comm)
     wall = time.perf_counter() - t0
+    if outcome.error is not None:
+        raise outcome.error
+    status, message = outcome.status, outcome.message
+    times, forces, iterations, insertion = (record.times, record.forces, record.iterations,
+                                            record.insertion)
+    n = len(grid) - 1 if status == "ok" else max(len(times), 1)
     held = held_state(sim)
     held["insertion_force_N"] = None if insertion is None else [float(f) for f in insertion]
     u = probe(sim.u, probe_points(sim.muscle.morph))
@@ -100,6 +96,23 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
             "F0_N": sim.muscle.fibers.F0 if sim.muscle.fibers else 0.0,
             "models": sim.models, "cost_ms_per_step": sim.stepper.cost_per_step(len(times)),
             "held": held}
+
+
+class _InMemory(Observer):
+    """The tendon force over time in memory: the insertion's x force per accepted sub-step
+    (positive in tension), the Newton iterations per grid step, the last force vector."""
+
+    def __init__(self, end_force_vectors):
+        self.end_force_vectors = end_force_vectors
+        self.times, self.forces, self.iterations = [], [], []
+        self.insertion = None
+
+    def after(self, k, t1, reports):
+        self.iterations.append(sum(rep.newton_iterations for rep in reports))
+        for rep in reports:
+            self.times.append(rep.t)
+            self.insertion = self.end_force_vectors(rep.internal_force, rep.u)["insertion"]
+            self.forces.append(float(self.insertion[0]))
 
 
 def held_state(sim) -> dict:

@@ -37,9 +37,19 @@ from muscle_fenics.matrix import TISSUES, Matrix
 from muscle_fenics.muscle import FiberModel, Muscle
 from muscle_fenics.options import Scheme
 from muscle_fenics.output import EmbeddedWriter, FieldsWriter, ForcesWriter, write_summary
+from muscle_fenics.run.driver import Interrupts, drive
+from muscle_fenics.run.observers import (
+    Checkpoints,
+    ForcesLog,
+    LiveFeed,
+    Pacing,
+    ProgressBar,
+    SeriesOutput,
+)
+from muscle_fenics.run.summary import FiberSummary, GridSetup, RunSummary, SolverStats
+from muscle_fenics.run.timegrid import time_grid
 from muscle_fenics.scene import Scene, SceneError
 from muscle_fenics.solve.problem import MassLumping, Physics
-from muscle_fenics.stepping.report import StepFailure
 from muscle_fenics.stepping.stepper import Stepper
 
 
@@ -82,226 +92,120 @@ class Simulation:
         from its last checkpoint (muscle_fenics/checkpoint.py); otherwise this run's own
         output files are removed from ``out`` first (the command line refuses a folder
         holding another run unless told to overwrite it)."""
-        comm = self.comm
-        out = Path(out)
-        p = self.plan
-        n_target = max(1, round(p.t_end / p.dt))
-        times = np.linspace(0.0, p.t_end, n_target + 1)
-        progress_at = None
+        comm, out, p = self.comm, Path(out), self.plan
+        times = time_grid(p.t_end, p.dt)
+        n_target = len(times) - 1
+        at = None
         if resume:
             if feed is not None or realtime:
                 raise checkpoint.CheckpointError("--resume: a live feed (--realtime, --stream) "
                                                  "cannot be resumed")
-            progress_at, arrays = checkpoint.load(out, comm, p.digest)
+            at, arrays = checkpoint.load(out, comm, p.digest)
             self.stepper.restore(arrays)
         else:
             if comm.rank == 0:
                 out.mkdir(parents=True, exist_ok=True)
                 clear_outputs(out)
             comm.barrier()
-        until = None if progress_at is None else progress_at.t
-        forces = ForcesWriter(out / "forces.csv", comm,
-                              None if progress_at is None else progress_at.rows)
-        fields = FieldsWriter(out / "fields.xdmf", self.disc.cells, self.u, until)
-        embedded_out = []
-        if self.fibers:
-            embedded_out.append(EmbeddedWriter(out / "fibers.xdmf", self.fibers.lines, "line",
-                                               "tension_N", "fiber_tension_N", comm, until))
-        if self.membrane:
-            embedded_out.append(EmbeddedWriter(out / "membrane.xdmf", self.membrane.elements,
-                                               "triangle", "strain_energy_J",
-                                               "membrane_energy_J", comm, until))
-        summary = self._summary_base(n_target)
-        k_start, peak, final, n_steps = 0, 0.0, 0.0, 0
-        if progress_at is not None:
-            k_start, peak, final = progress_at.steps, progress_at.peak_N, progress_at.final_N
-            n_steps = progress_at.rows
-            summary["resumed_at_s"] = progress_at.t
-        status, message = "ok", ""
-        bar = _progress(n_target - k_start, progress and comm.rank == 0 and not realtime)
-        activation = self.muscle.activation
+        observers, log, pacer = self._observers(out, times, at, feed, realtime,
+                                                progress and comm.rank == 0 and not realtime)
+        stop = Interrupts()
+        mp.start_event_log()
+        events_before = mp.event_times(comm)
         t_start = time.perf_counter()
+        outcome = drive(self.stepper, times, at.steps if at else 0, observers, stop, comm,
+                        resumed=at is not None)
+        wall = time.perf_counter() - t_start
+        done = log.rows - (at.rows if at else 0)
+        message = outcome.message or "completed"
+        if outcome.status == "interrupted":
+            message = (f"interrupted by {outcome.signal} at t = {float(times[outcome.k]):.6g} s "
+                       f"after {log.rows} steps; every output is complete to there and the "
+                       f"run can be continued with --resume")
+        events = mp.event_times(comm)
+        st = self.stepper
+        stats = SolverStats(
+            petsc_events_s={k: v - events_before[k] for k, v in events.items()},
+            preconditioner_rebuilds=st.solver.total_rebuilds,
+            capped_linear_solves=st.total_capped, factorisation_reused=st.solver.reuse,
+            newton_fallbacks=st.total_fallbacks, quasistatic_substeps=st.total_substeps,
+            cost_ms_per_step=st.cost_per_step(done))
+        summary = RunSummary(
+            scene=p.source, model=p.model.value, models=self.models,
+            n_cells=self.disc.summary.n_cells, n_dofs=self.n_dofs, dt_s=p.t_end / n_target,
+            requested_dt_s=p.dt, activation=self.muscle.activation.describe(),
+            status=outcome.status, message=message, n_steps=log.rows,
+            t_reached_s=float(times[min(outcome.k, n_target)]), wall_s=wall,
+            steps_per_s=done / wall if wall > 0 else 0.0,
+            newton_iterations=st.total_newton, ksp_iterations=st.total_ksp,
+            final_tendon_force_N=log.final, peak_tendon_force_N=log.peak,
+            parts=(self._setup(), _fiber_summary(self.muscle.fibers, self.fibers), stats),
+            pacing=None if pacer is None else pacer.report(
+                float(times[min(log.rows, n_target)]), p.dt,
+                log.rows / wall if wall > 0 else 0.0),
+            resumed_at_s=at.t if at else None).to_dict()
+        write_summary(out / "summary.json", summary, comm)
+        stop.restore()  # a signal from here on no longer lands inside the outputs
+        if outcome.error is not None and os.environ.get("MUSCLE_FENICS_DEBUG"):
+            raise outcome.error
+        return summary
+
+    def _observers(self, out: Path, times, at, feed, realtime: bool, bar: bool):
+        """The run's observers in the order they act, its ForcesLog and its Pacer (None)."""
+        comm, p = self.comm, self.plan
+        until = None if at is None else at.t
+        log = ForcesLog(ForcesWriter(out / "forces.csv", comm, None if at is None else at.rows),
+                        self.boundary.end_forces, self.muscle.activation,
+                        *((at.rows, at.peak_N, at.final_N) if at else ()))
+        embedded = []
+        if self.fibers:
+            embedded.append(EmbeddedWriter(out / "fibers.xdmf", self.fibers.lines, "line",
+                                           "tension_N", "fiber_tension_N", comm, until))
+        if self.membrane:
+            embedded.append(EmbeddedWriter(out / "membrane.xdmf", self.membrane.elements,
+                                           "triangle", "strain_energy_J", "membrane_energy_J",
+                                           comm, until))
+        series = SeriesOutput(FieldsWriter(out / "fields.xdmf", self.disc.cells, self.u, until),
+                              embedded, self.u, p.fields_every, len(times) - 1,
+                              lambda: self.stepper.accepted_evaluations)
+        observers = []
         pacer = None
         if realtime:
             from muscle_fenics.live import Pacer
 
             self.stepper.warm_up()  # the compiled kernels load before the clock starts
             pacer = Pacer()
-        stop = _Interrupts()
-        k = k_start
-        mp.start_event_log()
-        events_before = mp.event_times(comm)
+            observers.append(Pacing(pacer))
+        if feed is not None:
+            observers.append(LiveFeed(feed, self.muscle.activation, comm))
+        observers += [log, series]
+        if bar:
+            observers.append(ProgressBar(len(times) - 1 - (at.steps if at else 0)))
+        observers.append(Checkpoints(out, comm, self.stepper, times, p.checkpoint_every, log,
+                                     comm.size, p.digest))
+        return observers, log, pacer
 
-        def save_checkpoint(steps: int) -> None:
-            checkpoint.save(out, comm, checkpoint.Progress(
-                steps, float(times[steps]), n_steps, peak, final, comm.size, p.digest),
-                self.stepper.snapshot())
-
-        try:
-            if progress_at is None:
-                fields.write(0.0)
-                for w in embedded_out:
-                    w.write(0.0, self.u.x.array, {})
-            for k in range(k_start, n_target):
-                signal_name = stop.agreed(comm)
-                if signal_name:
-                    status = "interrupted"
-                    save_checkpoint(k)
-                    message = (f"interrupted by {signal_name} at t = {float(times[k]):.6g} s "
-                               f"after {n_steps} steps; every output is complete to there "
-                               f"and the run can be continued with --resume")
-                    break
-                t1 = float(times[k + 1])
-                if pacer is not None:
-                    pacer.wait_until(t1)
-                if feed is not None:
-                    a = feed(t1) if comm.rank == 0 else None
-                    activation.live = float(comm.bcast(a, root=0))
-                reports = self.stepper.advance(float(times[k]), t1)
-                if pacer is not None:
-                    pacer.done(t1)
-                for rep in reports:
-                    f = self.boundary.end_forces(rep.internal_force, rep.u)
-                    final = f["insertion"]
-                    peak = max(peak, abs(final))
-                    forces.row({
-                        "time_s": rep.t, "activation": activation(rep.t),
-                        "tendon_force_N": f["insertion"], "origin_force_N": f["origin"],
-                        "newton_iterations": rep.newton_iterations,
-                        "ksp_iterations": rep.ksp_iterations, "dt_s": rep.dt,
-                        "substeps": rep.substeps,
-                    })
-                    n_steps += 1
-                every = p.fields_every
-                if every and ((k + 1) % every == 0 or k + 1 == n_target):
-                    fields.write(t1)
-                    for w in embedded_out:
-                        w.write(t1, self.u.x.array, self.stepper.accepted_evaluations)
-                if bar:
-                    bar.update(1)
-                if p.checkpoint_every and (k + 1) % p.checkpoint_every == 0 \
-                        and k + 1 < n_target:
-                    save_checkpoint(k + 1)
-            else:
-                k = n_target
-        except StepFailure as exc:
-            status, message = "failed", str(exc)
-        except Exception as exc:  # the run must end with a summary whatever went wrong
-            status, message = "failed", f"{type(exc).__name__}: {exc}"
-            if os.environ.get("MUSCLE_FENICS_DEBUG"):
-                raise
-        finally:
-            wall = time.perf_counter() - t_start
-            if bar:
-                bar.close()
-            forces.close()
-            fields.close()
-            for w in embedded_out:
-                w.close()
-            done = n_steps - (progress_at.rows if progress_at else 0)
-            events = mp.event_times(comm)
-            summary.update(
-                petsc_events_s={k: v - events_before[k] for k, v in events.items()},
-                preconditioner_rebuilds=self.stepper.solver.total_rebuilds,
-                capped_linear_solves=self.stepper.total_capped,
-                factorisation_reused=self.stepper.solver.reuse,
-            )
-            summary.update(
-                n_steps=n_steps, t_reached_s=float(times[min(k, n_target)]), wall_s=wall,
-                steps_per_s=done / wall if wall > 0 else 0.0,
-                newton_iterations=self.stepper.total_newton,
-                newton_fallbacks=self.stepper.total_fallbacks,
-                quasistatic_substeps=self.stepper.total_substeps,
-                ksp_iterations=self.stepper.total_ksp,
-                final_tendon_force_N=final, peak_tendon_force_N=peak,
-                cost_ms_per_step=self.stepper.cost_per_step(done),
-                status=status, message=message or "completed",
-            )
-            if pacer is not None:
-                summary.update(pacer.report(float(times[min(n_steps, n_target)]), p.dt,
-                                            n_steps / wall if wall > 0 else 0.0))
-            write_summary(out / "summary.json", summary, comm)
-            stop.restore()  # a signal from here on no longer lands inside the outputs
-        return summary
-
-    def _summary_base(self, n_target: int) -> dict:
+    def _setup(self) -> GridSetup:
         p, s = self.plan, self.disc.summary
-        return {
-            "scene": p.source,
-            "model": p.model.value,
-            "n_cells": s.n_cells,
-            "n_dofs": self.n_dofs,
-            "n_ranks": self.comm.size,
-            "models": self.models,
-            "scheme": p.solver.scheme.value,
-            "dt_s": p.t_end / n_target,
-            "requested_dt_s": p.dt,
-            "t_end_s": p.t_end,
-            "preconditioner": self.stepper.options.pc_type,
-            "displacement_degree": self.disc.V.ufl_element().degree(),
-            "volumetric": p.grid.volumetric.value,
-            "grid_spacing_m": [float(h) for h in s.spacing],
-            "surface_volume_m3": self.muscle.surface.volume,
-            "material_volume_m3": s.material_volume,
-            "setup_s": self.setup_s,
-            "activation": self.muscle.activation.describe(),
-            "warnings": self.warnings,
-            **_fiber_summary(self.muscle.fibers, self.fibers),
-        }
+        return GridSetup(
+            n_ranks=self.comm.size, scheme=p.solver.scheme.value, t_end_s=p.t_end,
+            preconditioner=self.stepper.options.pc_type,
+            displacement_degree=self.disc.V.ufl_element().degree(),
+            volumetric=p.grid.volumetric.value,
+            grid_spacing_m=[float(h) for h in s.spacing],
+            surface_volume_m3=self.muscle.surface.volume,
+            material_volume_m3=s.material_volume, setup_s=self.setup_s,
+            warnings=self.warnings)
 
 
-def _fiber_summary(model: FiberModel | None, fibers: Fibers | None) -> dict:
+def _fiber_summary(model: FiberModel | None, fibers: Fibers | None) -> FiberSummary:
     if model is None:
-        return {"n_fibers": 0, "n_segments": 0, "F0_N": 0.0, "insertion_area_m2": 0.0}
-    return {"architecture": model.architecture.value, "n_fibers": model.n_fibers,
-            "n_segments": len(fibers.fibers.segments) if fibers else 0, "F0_N": model.F0,
-            "insertion_area_m2": model.insertion_area,
-            "reference_insertion_area_m2": model.reference_area}
-
-
-class _Interrupts:
-    """SIGINT and SIGTERM noted, not raised: the run ends at the next step boundary with every
-    output closed (agreed over ranks: one allreduce per step), and the previous handlers come
-    back after the run."""
-
-    SIGNALS = ("SIGINT", "SIGTERM")
-
-    def __init__(self):
-        import signal
-        import threading
-
-        self.caught = 0
-        self._previous = {}
-        if threading.current_thread() is not threading.main_thread():
-            return
-        for name in self.SIGNALS:
-            sig = getattr(signal, name)
-            self._previous[sig] = signal.signal(sig, self._note)
-
-    def _note(self, signum, frame):
-        self.caught = signum
-
-    def agreed(self, comm) -> str:
-        """The signal's name if any rank caught one, else ''."""
-        import signal
-
-        caught = comm.allreduce(int(self.caught), op=MPI.MAX)
-        return signal.Signals(caught).name if caught else ""
-
-    def restore(self) -> None:
-        import signal
-
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-        self._previous = {}
-
-
-def _progress(total: int, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="step", desc="muscle-fenics", leave=False, mininterval=0.5)
+        return FiberSummary()
+    return FiberSummary(n_fibers=model.n_fibers,
+                        n_segments=len(fibers.fibers.segments) if fibers else 0, F0_N=model.F0,
+                        insertion_area_m2=model.insertion_area,
+                        architecture=model.architecture.value,
+                        reference_insertion_area_m2=model.reference_area)
 
 
 def build(scene: Scene, comm=None, plan: Plan | None = None) -> Simulation:

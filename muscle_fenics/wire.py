@@ -20,6 +20,8 @@ import numpy as np
 from muscle_fenics.describe import Plan
 from muscle_fenics.mtu import integrate
 from muscle_fenics.output import ForcesWriter, write_summary
+from muscle_fenics.run.summary import FiberSummary, RunSummary, WireSummary
+from muscle_fenics.run.timegrid import time_grid
 
 WIRE_COLUMNS = ("time_s", "activation", "fiber_length_m", "pennation_deg", "fiber_force_N",
                 "fiber_stretch_rate_per_s", "tendon_force_N", "residual_N")
@@ -33,9 +35,10 @@ def run_wire(plan: Plan, out: Path, comm) -> dict:
         out.mkdir(parents=True, exist_ok=True)
     comm.barrier()
     unit, fm, activation = plan.wire, plan.muscle.fibers, plan.muscle.activation
-    n = max(1, round(plan.t_end / plan.dt))
+    times = time_grid(plan.t_end, plan.dt)
+    n = len(times) - 1
     dt = plan.t_end / n
-    states = integrate(unit, activation, np.linspace(0.0, plan.t_end, n + 1))
+    states = integrate(unit, activation, times)
     writer = ForcesWriter(out / "forces.csv", comm)
     for s in states:
         writer.row({"time_s": s.t, "activation": s.activation, "tendon_force_N": s.tendon_force,
@@ -52,23 +55,22 @@ def run_wire(plan: Plan, out: Path, comm) -> dict:
                     s.fiber_rate, s.tendon_force, s.residual)])
     wall = time.perf_counter() - t0
     forces = np.array([s.tendon_force for s in states])
-    summary = {
-        "scene": plan.source, "models": ["wire"],
-        "n_cells": 0, "n_dofs": 0, "n_steps": n, "wall_s": wall, "dt_s": dt,
-        "requested_dt_s": plan.dt,
-        "steps_per_s": n / wall if wall > 0 else 0.0, "newton_iterations": 0,
-        "ksp_iterations": 0, "final_tendon_force_N": float(forces[-1]),
-        "peak_tendon_force_N": float(np.max(np.abs(forces))),
-        "status": "ok", "message": "completed", "architecture": fm.architecture.value,
-        "n_fibers": fm.n_fibers, "n_segments": 1, "F0_N": fm.F0,
-        "insertion_area_m2": fm.insertion_area, "path_length_m": unit.path_length,
-        "optimal_fiber_length_m": unit.optimal_length,
-        "rest_pennation_deg": float(np.degrees(unit.rest_pennation)),
-        "tendon_slack_length_m": unit.tendon_slack_length,
-        "tendon_stiffness_N_per_m": unit.tendon_stiffness,
-        "tendon": "rigid" if unit.tendon_stiffness is None else "scene",
-        "max_abs_residual_N": float(max(abs(s.residual) for s in states)),
-        "activation": activation.describe(),
-    }
+    summary = RunSummary(
+        scene=plan.source, model="wire", models=["wire"], n_cells=0, n_dofs=0, dt_s=dt,
+        requested_dt_s=plan.dt, activation=activation.describe(), status="ok",
+        message="completed", n_steps=n, t_reached_s=float(times[-1]), wall_s=wall,
+        steps_per_s=n / wall if wall > 0 else 0.0, newton_iterations=0, ksp_iterations=0,
+        final_tendon_force_N=float(forces[-1]),
+        peak_tendon_force_N=float(np.max(np.abs(forces))),
+        parts=(FiberSummary(n_fibers=fm.n_fibers, n_segments=1, F0_N=fm.F0,
+                            insertion_area_m2=fm.insertion_area,
+                            architecture=fm.architecture.value),
+               WireSummary(
+                   path_length_m=unit.path_length, optimal_fiber_length_m=unit.optimal_length,
+                   rest_pennation_deg=float(np.degrees(unit.rest_pennation)),
+                   tendon_slack_length_m=unit.tendon_slack_length,
+                   tendon_stiffness_N_per_m=unit.tendon_stiffness,
+                   tendon="rigid" if unit.tendon_stiffness is None else "scene",
+                   max_abs_residual_N=float(max(abs(s.residual) for s in states))))).to_dict()
     write_summary(out / "summary.json", summary, comm)
     return summary

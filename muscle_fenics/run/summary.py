@@ -1,0 +1,110 @@
+"""summary.json: what ran and how it ended, one record for every kind of run.
+
+:class:`RunSummary` holds what every run reports (the scene, the models, the time grid, the
+outcome, the step count and rate, the tendon force); the parts that only some runs have are
+typed records beside it (:class:`GridSetup` of a meshed model, :class:`FiberSummary`,
+:class:`SolverStats`, :class:`WireSummary`, the pacing report of a real-time run). The file
+is the flat JSON object of all of them (:meth:`RunSummary.to_dict`), written by rank 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class GridSetup:
+    """The meshed model's set-up: ranks, scheme, end time, solver, element, grid, volumes."""
+
+    n_ranks: int
+    scheme: str
+    t_end_s: float
+    preconditioner: str
+    displacement_degree: int
+    volumetric: str
+    grid_spacing_m: list[float]
+    surface_volume_m3: float
+    material_volume_m3: float
+    setup_s: float
+    warnings: list[str]
+
+
+@dataclass(frozen=True, slots=True)
+class FiberSummary:
+    """The fiber model: architecture (None: no fibers), counts, F0, insertion area."""
+
+    n_fibers: int = 0
+    n_segments: int = 0
+    F0_N: float = 0.0
+    insertion_area_m2: float = 0.0
+    architecture: str | None = None
+    reference_insertion_area_m2: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SolverStats:
+    """The solver's totals over the run (muscle_fenics/solve/, muscle_fenics/stepping/)."""
+
+    petsc_events_s: dict[str, float]
+    preconditioner_rebuilds: int
+    capped_linear_solves: int
+    factorisation_reused: bool
+    newton_fallbacks: int
+    quasistatic_substeps: int
+    cost_ms_per_step: dict[str, float]
+
+
+@dataclass(frozen=True, slots=True)
+class WireSummary:
+    """The 1D muscle–tendon unit (muscle_fenics/mtu.py)."""
+
+    path_length_m: float
+    optimal_fiber_length_m: float
+    rest_pennation_deg: float
+    tendon_slack_length_m: float
+    tendon_stiffness_N_per_m: float | None
+    tendon: str
+    max_abs_residual_N: float
+
+
+@dataclass(frozen=True, slots=True)
+class RunSummary:
+    """What every run reports; ``parts``: the typed records of what only some runs have, and
+    ``pacing`` the real-time report (muscle_fenics/live.py), ``resumed_at_s`` where a resumed
+    run started."""
+
+    scene: str | None
+    model: str
+    models: list[str]
+    n_cells: int
+    n_dofs: int
+    dt_s: float
+    requested_dt_s: float
+    activation: dict
+    status: str
+    message: str
+    n_steps: int
+    t_reached_s: float
+    wall_s: float
+    steps_per_s: float
+    newton_iterations: int
+    ksp_iterations: int
+    final_tendon_force_N: float
+    peak_tendon_force_N: float
+    parts: tuple = ()
+    pacing: dict | None = None
+    resumed_at_s: float | None = None
+
+    def to_dict(self) -> dict:
+        """The flat summary.json object (a part's None entries and absent extras left out)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if f.name not in ("parts", "pacing", "resumed_at_s")}
+        for part in self.parts:
+            out.update({k: v for k, v in dataclasses.asdict(part).items()
+                        if v is not None or isinstance(part, WireSummary)})
+        if self.resumed_at_s is not None:
+            out["resumed_at_s"] = self.resumed_at_s
+        if self.pacing is not None:
+            out.update(self.pacing)
+        return out
