@@ -184,6 +184,10 @@ def _stopped(name: str, code: int) -> int:
     return code
 
 
+class _Refused(Exception):
+    """A command refused before it ran: its one-line message (exit status 2)."""
+
+
 def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     _quiet_compilers()
@@ -200,121 +204,164 @@ def _main(argv: list[str] | None) -> int:
         return 0
     from muscle_fenics.discretisation import DiscretisationError
     from muscle_fenics.embedding import EmbeddingError
-    from muscle_fenics.scene import SceneError, load_scene
+    from muscle_fenics.scene import SceneError
     from muscle_fenics.surface import SurfaceError
 
     try:
-        scene = load_scene(args.scene, args.overrides)
-        if args.command in ("run", "register"):  # after the scene: a bad one leaves no folder
-            run = args.command == "run"
-            if run and args.resume and args.overwrite:
-                return _fail("--resume and --overwrite exclude each other")
-            why = _output_folder_problem(args.out, not run or args.overwrite,
-                                         run and args.resume)
-            if why:
-                return _fail(why)
-            args.out = Path(args.out)
-        from muscle_fenics.describe import plan
-
-        p = plan(scene) if args.command in ("run", "check") else None
-        if p is not None:
-            from mpi4py import MPI
-
-            from muscle_fenics import budget
-
-            try:
-                limit = (budget.parse_size(args.max_memory) if args.max_memory
-                         else budget.available_memory())
-            except ValueError as exc:
-                return _fail(str(exc))
-            cost = budget.estimate(p, MPI.COMM_WORLD.size)
-            try:
-                budget.check_budget(cost, limit)
-            except budget.BudgetError as exc:
-                return _fail(f"{args.scene}: {exc}")
-        if args.command == "check":
-            from muscle_fenics.discretisation import raster_of
-
-            muscle = p.muscle
-            raster = raster_of(muscle, p.grid)
-            print(f"{args.scene}: ok; {raster.n_cells} hexes of {raster.spacing[0]:.4g} m, "
-                  f"material volume {raster.material_volume:.6g} m³ "
-                  f"(surface {muscle.surface.volume:.6g} m³)")
-            if muscle.fibers is not None:
-                fm = muscle.fibers
-                print(f"{fm.architecture.value} fibers: {fm.n_fibers} × "
-                      f"{fm.fibers.segments_per_fiber} segments, F0 = {fm.F0:.4g} N, "
-                      f"insertion area {fm.insertion_area * 1e4:.4g} cm²")
-            print(f"cost: {cost.describe()}")
-            return 0
-        if args.command == "register":
-            from mpi4py import MPI
-
-            from muscle_fenics.personalise import personalise
-
-            rank0 = MPI.COMM_WORLD.rank == 0
-            s = personalise(scene, args.out, args.target,
-                            log=(lambda m: None) if args.quiet or not rank0 else print)
-            if rank0 and not args.quiet:
-                print(f"ok: registered in {s['wall_s']:.1f} s on {s['n_cells']} hexes; mean "
-                      f"distance {s['mean_forward_mm']:.3f} mm (muscle → target), "
-                      f"{s['mean_backward_mm']:.3f} mm (target → muscle), 95 % "
-                      f"{s['p95_forward_mm']:.3f} / {s['p95_backward_mm']:.3f} mm, min det F "
-                      f"{s['min_det_F']:.3f}; scene {args.out}/registered.toml")
-            return 0
-        from muscle_fenics.options import ModelKind
-
-        if scene.model.kind == ModelKind.WIRE:
-            from mpi4py import MPI
-
-            from muscle_fenics.describe import plan
-            from muscle_fenics.wire import run_wire
-
-            summary = run_wire(plan(scene), args.out, MPI.COMM_WORLD)
-            if not args.quiet and MPI.COMM_WORLD.rank == 0:
-                print(f"ok: wire model, peak force {summary['peak_tendon_force_N']:.6g} N; "
-                      f"results in {args.out}/")
-            return 0
-        if args.tolerance is not None:
-            from mpi4py import MPI
-
-            from muscle_fenics.autores import calibrate, choose
-
-            if not 0 < args.tolerance < 1:
-                return _fail(f"--tolerance = {args.tolerance}: must be in (0, 1)")
-            if not args.calibrate_until >= 0:
-                return _fail(f"--calibrate-until = {args.calibrate_until}: must be >= 0 s")
-            from muscle_fenics.autores import CalibrationError
-
-            try:
-                table = calibrate(args.scene, args.overrides, MPI.COMM_WORLD,
-                                  args.calibrate_until)
-                row, why = choose(table, args.tolerance)
-            except CalibrationError as exc:
-                return _fail(f"{args.scene}: --tolerance {args.tolerance}: {exc}")
-            if MPI.COMM_WORLD.rank == 0:
-                print(f"auto-resolution: {why}", flush=True)
-            scene = load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}"])
-            p = plan(scene)
-        from muscle_fenics.simulation import build
-
-        feed = None
-        if args.command == "run" and (args.stream or args.realtime):
-            from muscle_fenics.describe import emg_feed
-
-            if args.stream and scene.activation.emg is None:
-                return _fail(f"{args.scene}: --stream needs an [activation.emg] section (the "
-                             "chain's parameters and the MVC)")
-            if scene.activation.emg is not None:
-                feed = emg_feed(scene, sys.stdin if args.stream else None)
-        sim = build(scene, plan=p)
-        if sim.muscle.activation.stream_only and feed is None:
-            return _fail(f"{args.scene}: activation.emg.file = '': give the EMG record, or "
-                         "run with --stream")
+        prepared = _prepare(args)
+    except _Refused as exc:
+        return _fail(str(exc))
     except SceneError as exc:
         return _fail(f"{args.scene}: {exc}")
     except (SurfaceError, EmbeddingError, DiscretisationError) as exc:
         return _fail(f"{args.scene}: {exc}")
+    if prepared is None:  # check, register and the wire are done
+        return 0
+    return _run(args, *prepared)
+
+
+def _prepare(args):
+    """The scene read and checked, the output folder and the memory budget checked; check,
+    register and the wire model done here (None); for a run, (simulation, live feed)."""
+    from muscle_fenics.describe import plan
+    from muscle_fenics.options import ModelKind
+    from muscle_fenics.scene import load_scene
+
+    scene = load_scene(args.scene, args.overrides)
+    if args.command in ("run", "register"):  # after the scene: a bad one leaves no folder
+        run = args.command == "run"
+        if run and args.resume and args.overwrite:
+            raise _Refused("--resume and --overwrite exclude each other")
+        why = _output_folder_problem(args.out, not run or args.overwrite, run and args.resume)
+        if why:
+            raise _Refused(why)
+        args.out = Path(args.out)
+    if args.command == "register":
+        _register(args, scene)
+        return None
+    p = plan(scene)
+    cost = _check_budget(args, p)
+    if args.command == "check":
+        _check(args, p, cost)
+        return None
+    if scene.model.kind == ModelKind.WIRE:
+        _wire(args, p)
+        return None
+    if args.tolerance is not None:
+        scene = _auto_resolution(args)
+        p = plan(scene)
+    from muscle_fenics.simulation import build
+
+    feed = _live_feed(args, scene)
+    sim = build(scene, plan=p)
+    if sim.muscle.activation.stream_only and feed is None:
+        raise _Refused(f"{args.scene}: activation.emg.file = '': give the EMG record, or run "
+                       "with --stream")
+    return sim, feed
+
+
+def _check_budget(args, p):
+    """The run's cost estimate, refused when it exceeds the memory it may use."""
+    from mpi4py import MPI
+
+    from muscle_fenics import budget
+
+    try:
+        limit = (budget.parse_size(args.max_memory) if args.max_memory
+                 else budget.available_memory())
+    except ValueError as exc:
+        raise _Refused(str(exc)) from None
+    cost = budget.estimate(p, MPI.COMM_WORLD.size)
+    try:
+        budget.check_budget(cost, limit)
+    except budget.BudgetError as exc:
+        raise _Refused(f"{args.scene}: {exc}") from None
+    return cost
+
+
+def _check(args, p, cost) -> None:
+    """``check``: the grid, the fibers and the cost of the scene."""
+    from muscle_fenics.discretisation import raster_of
+
+    muscle = p.muscle
+    raster = raster_of(muscle, p.grid)
+    print(f"{args.scene}: ok; {raster.n_cells} hexes of {raster.spacing[0]:.4g} m, "
+          f"material volume {raster.material_volume:.6g} m³ "
+          f"(surface {muscle.surface.volume:.6g} m³)")
+    if muscle.fibers is not None:
+        fm = muscle.fibers
+        print(f"{fm.architecture.value} fibers: {fm.n_fibers} × "
+              f"{fm.fibers.segments_per_fiber} segments, F0 = {fm.F0:.4g} N, "
+              f"insertion area {fm.insertion_area * 1e4:.4g} cm²")
+    print(f"cost: {cost.describe()}")
+
+
+def _register(args, scene) -> None:
+    """``register``: the generic model deformed onto the target surface."""
+    from mpi4py import MPI
+
+    from muscle_fenics.personalise import personalise
+
+    rank0 = MPI.COMM_WORLD.rank == 0
+    s = personalise(scene, args.out, args.target,
+                    log=(lambda m: None) if args.quiet or not rank0 else print)
+    if rank0 and not args.quiet:
+        print(f"ok: registered in {s['wall_s']:.1f} s on {s['n_cells']} hexes; mean "
+              f"distance {s['mean_forward_mm']:.3f} mm (muscle → target), "
+              f"{s['mean_backward_mm']:.3f} mm (target → muscle), 95 % "
+              f"{s['p95_forward_mm']:.3f} / {s['p95_backward_mm']:.3f} mm, min det F "
+              f"{s['min_det_F']:.3f}; scene {args.out}/registered.toml")
+
+
+def _wire(args, p) -> None:
+    """``run`` of a ``model.kind = "wire"`` scene."""
+    from mpi4py import MPI
+
+    from muscle_fenics.wire import run_wire
+
+    summary = run_wire(p, args.out, MPI.COMM_WORLD)
+    if not args.quiet and MPI.COMM_WORLD.rank == 0:
+        print(f"ok: wire model, peak force {summary['peak_tendon_force_N']:.6g} N; "
+              f"results in {args.out}/")
+
+
+def _auto_resolution(args):
+    """``--tolerance``: the scene on the coarsest calibrated grid within it."""
+    from mpi4py import MPI
+
+    from muscle_fenics.autores import CalibrationError, calibrate, choose
+    from muscle_fenics.scene import load_scene
+
+    if not 0 < args.tolerance < 1:
+        raise _Refused(f"--tolerance = {args.tolerance}: must be in (0, 1)")
+    if not args.calibrate_until >= 0:
+        raise _Refused(f"--calibrate-until = {args.calibrate_until}: must be >= 0 s")
+    try:
+        table = calibrate(args.scene, args.overrides, MPI.COMM_WORLD, args.calibrate_until)
+        row, why = choose(table, args.tolerance)
+    except CalibrationError as exc:
+        raise _Refused(f"{args.scene}: --tolerance {args.tolerance}: {exc}") from None
+    if MPI.COMM_WORLD.rank == 0:
+        print(f"auto-resolution: {why}", flush=True)
+    return load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}"])
+
+
+def _live_feed(args, scene):
+    """The activation feed of ``--stream`` / ``--realtime`` with an EMG chain (None: none)."""
+    if args.command != "run" or not (args.stream or args.realtime):
+        return None
+    from muscle_fenics.describe import emg_feed
+
+    if args.stream and scene.activation.emg is None:
+        raise _Refused(f"{args.scene}: --stream needs an [activation.emg] section (the chain's "
+                       "parameters and the MVC)")
+    if scene.activation.emg is None:
+        return None
+    return emg_feed(scene, sys.stdin if args.stream else None)
+
+
+def _run(args, sim, feed) -> int:
+    """``run``: step the simulation, report, exit 0 / 1 (failed) / 130, 143 (interrupted)."""
     from muscle_fenics.checkpoint import CheckpointError
 
     try:

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from muscle_fenics.settings import SettingError
+
 N_PER_CM2 = 1.0e4
 """One N/cm² in Pa."""
 
@@ -36,14 +38,12 @@ class MatrixLaw:
         for name in ("C10", "C01", "C20", "C02", "C11", "K"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or value != value:
-                raise ValueError(f"{name} = {value!r}: must be a finite number")
+                raise SettingError(name, value, "must be a finite number")
         if self.K <= 0:
-            raise ValueError(f"K = {self.K}: the bulk penalty must be > 0")
+            raise SettingError("K", self.K, "the bulk penalty must be > 0")
         if self.shear_modulus <= 0:
-            raise ValueError(
-                f"C10 + C01 = {self.C10 + self.C01}: the initial shear modulus 2(C10 + C01) "
-                "must be > 0"
-            )
+            raise SettingError("C10", self.C10, f"the initial shear modulus 2(C10 + C01) = "
+                               f"{self.shear_modulus:g} Pa must be > 0")
 
     @property
     def shear_modulus(self) -> float:

@@ -519,16 +519,28 @@ def _build(cls, table: dict, prefix: str, base=None):
 
 
 def _cross_checks(scene: Scene) -> None:
-    """Checks that involve more than one key."""
-    g, b = scene.geometry, scene.boundary
+    """Checks that involve more than one key, section by section (the first failure is
+    reported)."""
+    _check_materials(scene)
+    _check_lattice_and_supports(scene)
+    _check_geometry_and_files(scene)
+    _check_fibers_and_tendons(scene)
+    _check_activation(scene)
+    _check_models(scene)
+    _check_sizes_and_loads(scene)
+
+
+def _check_materials(scene: Scene) -> None:
     for tissue in ("muscle", "tendon"):
         section = getattr(scene.materials, tissue)
         try:
             section.law()
-        except ValueError as exc:
-            name = str(exc).split(" ")[0]
-            key = f"materials.{tissue}.{name}" if hasattr(section, name) else f"materials.{tissue}"
-            raise SceneError(key, getattr(section, name, ""), str(exc).split(": ", 1)[-1]) from None
+        except SettingError as exc:
+            raise SceneError(f"materials.{tissue}.{exc.key}", exc.value, exc.reason) from None
+
+
+def _check_lattice_and_supports(scene: Scene) -> None:
+    g, b = scene.geometry, scene.boundary
     box = g.kind == GeometryKind.BOX
     if isinstance(scene.grid.cells, tuple) and not box:
         raise SceneError("grid.cells", list(scene.grid.cells), "[nx, ny, nz] is for box scenes")
@@ -546,6 +558,10 @@ def _cross_checks(scene: Scene) -> None:
         raise SceneError("boundary.kind", b.kind.value, "a box takes roller or clamped")
     if b.stretch != 1.0 and not box:
         raise SceneError("boundary.stretch", b.stretch, "a prescribed stretch is for box scenes")
+
+
+def _check_geometry_and_files(scene: Scene) -> None:
+    g, b = scene.geometry, scene.boundary
     if g.kind == GeometryKind.MUSCLE:
         if g.tendon_radius > g.belly_radius:
             raise SceneError("geometry.tendon_radius", g.tendon_radius,
@@ -571,6 +587,10 @@ def _cross_checks(scene: Scene) -> None:
                       ("registration.target", scene.registration.target)):
         if name is not None and not scene.resolve(name).is_file():
             raise SceneError(key, name, f"no such file ({scene.resolve(name)})")
+
+
+def _check_fibers_and_tendons(scene: Scene) -> None:
+    b = scene.boundary
     if scene.fibers.file is not None and scene.fibers.architecture is None:
         raise SceneError("fibers.file", scene.fibers.file,
                          "set fibers.architecture too (the fibers' label and conventions)")
@@ -597,6 +617,9 @@ def _cross_checks(scene: Scene) -> None:
                          "is for fixed_ends (a box takes boundary.stretch)")
     if b.ends_file is not None and scene.boundary_kind != BoundaryKind.FIXED_ENDS:
         raise SceneError("boundary.ends_file", b.ends_file, "is for fixed_ends")
+
+
+def _check_activation(scene: Scene) -> None:
     act = scene.activation
     given = [k for k in ("constant", "ramp", "file", "emg") if getattr(act, k) is not None]
     if len(given) > 1:
@@ -613,6 +636,10 @@ def _cross_checks(scene: Scene) -> None:
             if name and not scene.resolve(name).is_file():
                 raise SceneError(f"activation.emg.{key}", name,
                                  f"no such file ({scene.resolve(name)})")
+
+
+def _check_models(scene: Scene) -> None:
+    g = scene.geometry
     if scene.fibers.architecture is not None and g.kind == GeometryKind.BOX:
         raise SceneError("fibers.architecture", scene.fibers.architecture.value,
                          "fiber architectures need a muscle or surface geometry")
@@ -631,6 +658,10 @@ def _cross_checks(scene: Scene) -> None:
     if scene.model.kind == ModelKind.WIRE and scene.fibers.architecture is None:
         raise SceneError("model.kind", "wire",
                          "the wire model takes its F0 from [fibers] (set fibers.architecture)")
+
+
+def _check_sizes_and_loads(scene: Scene) -> None:
+    b = scene.boundary
     if scene.solver.dt > scene.solver.t_end:
         raise SceneError("solver.dt", scene.solver.dt,
                          f"must be <= solver.t_end = {scene.solver.t_end}")
