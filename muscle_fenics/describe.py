@@ -48,7 +48,8 @@ from muscle_fenics.options import (
     RegistrationOptions,
     SolverOptions,
 )
-from muscle_fenics.scene import MAX_SEGMENTS, GeometryKind, Scene, SceneError, Tissue
+from muscle_fenics.scene import MAX_SEGMENTS, Scene, SceneError
+from muscle_fenics.sections import GeometryKind, Tissue
 from muscle_fenics.surface import (
     Surface,
     SurfaceError,

@@ -41,7 +41,8 @@ from muscle_fenics.registration import (
     write_placement,
     write_report,
 )
-from muscle_fenics.scene import GeometryKind, Scene, SceneError, dumps_toml, scene_to_dict
+from muscle_fenics.scene import Scene, SceneError, dumps_toml, scene_to_dict
+from muscle_fenics.sections import GeometryKind
 
 
 def personalise(scene: Scene, out: Path, target_file: str | None = None, comm=None,
