@@ -16,7 +16,8 @@ import numpy as np
 
 
 class Activation:
-    """a(t) as a callable; ``describe()`` says where it comes from."""
+    """a(t) as a callable, a pure function of time (a live feed's value is held by
+    muscle_fenics/loads.py); ``describe()`` says where it comes from."""
 
     def __init__(self, times: np.ndarray, values: np.ndarray, source: str,
                  warnings: tuple[str, ...] = ()):
@@ -24,14 +25,10 @@ class Activation:
         self.values = np.asarray(values, dtype=np.float64)
         self.source = source
         self.warnings = tuple(warnings)
-        self.live: float | None = None
-        """Set by a real-time feed: the value a(t) returns, whatever t."""
         self.stream_only = False
         """No values of its own: only a stream (``run --stream``) can drive it."""
 
     def __call__(self, t: float) -> float:
-        if self.live is not None:
-            return self.live
         return float(np.interp(t, self.times, self.values))
 
     def describe(self) -> str:

@@ -33,6 +33,7 @@ from muscle_fenics.discretisation import Discretisation, DiscretisationError, di
 from muscle_fenics.embedding import EmbeddingError
 from muscle_fenics.fibers import Fibers, TendonSprings
 from muscle_fenics.forms.active_fiber import active_virtual_work
+from muscle_fenics.loads import Loads
 from muscle_fenics.matrix import TISSUES, Matrix
 from muscle_fenics.muscle import FiberModel, Muscle
 from muscle_fenics.options import Scheme
@@ -62,6 +63,7 @@ class Simulation:
     stepper: Stepper
     models: list[str]
     setup_s: float
+    loads: Loads
     fibers: Fibers | None = None
     membrane: Membrane | None = None
     warnings: list[str] = field(default_factory=list)
@@ -155,7 +157,7 @@ class Simulation:
         comm, p = self.comm, self.plan
         until = None if at is None else at.t
         log = ForcesLog(ForcesWriter(out / "forces.csv", comm, None if at is None else at.rows),
-                        self.boundary.end_forces, self.muscle.activation,
+                        self.boundary.end_forces, self.loads.activation_at,
                         *((at.rows, at.peak_N, at.final_N) if at else ()))
         embedded = []
         if self.fibers:
@@ -177,7 +179,7 @@ class Simulation:
             pacer = Pacer()
             observers.append(Pacing(pacer))
         if feed is not None:
-            observers.append(LiveFeed(feed, self.muscle.activation, comm))
+            observers.append(LiveFeed(feed, self.loads, comm))
         observers += [log, series]
         if bar:
             observers.append(ProgressBar(len(times) - 1 - (at.steps if at else 0)))
@@ -250,15 +252,15 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     warnings: list[str] = list(muscle.activation.warnings)
     vector_terms = []
     fibers = None
-    a_t = dolfinx.fem.Constant(disc.mesh, 0.0)
+    loads_now = Loads(muscle.activation, boundary, disc.mesh)
     continuum = None
     dynamic = plan.solver.scheme != Scheme.QUASISTATIC
     if muscle.fibers is not None:
         fm = muscle.fibers
         if disc.continuum_fibers:
-            continuum = _continuum_fibers(disc, fm, u, a_t)
+            continuum = _continuum_fibers(disc, fm, u, loads_now.a)
         else:
-            fibers = Fibers(V, fm.fibers, fm.law, fm.F0, lambda t: float(a_t.value),
+            fibers = Fibers(V, fm.fibers, fm.law, fm.F0, loads_now.activation,
                             fm.rest_stretch,
                             linearize_rates=plan.solver.scheme == Scheme.LINEARIZED,
                             tolerance=disc.embed_tolerance)
@@ -294,26 +296,16 @@ def assemble(plan: Plan, comm=None) -> Simulation:
         form = matrix.internal_force(u, v)
         return form if continuum is None else form + continuum(u_n, dt, v)
 
-    def loads_at(t):
-        """The load vector at t: activation, and the load scale of stretch and loads."""
-        return np.array([float(muscle.activation(t)), boundary.scale_at(t)])
-
-    def apply_loads(loads):
-        a_t.value = float(loads[0])
-        boundary.set_scale(float(loads[1]))
-
-    def update(t):
-        apply_loads(loads_at(t))
-
     physics = Physics(
         u=u, energy=matrix.energy(u), internal_force=internal_force, bcs=boundary.bcs,
-        update=update, mass_density=matrix.mass_density(muscle.density) if dynamic else None,
+        update=loads_now.update,
+        mass_density=matrix.mass_density(muscle.density) if dynamic else None,
         mass_degree=disc.quadrature.degree,
         mass_lumping=MassLumping.DIAGONAL if V.ufl_element().degree() > 1
         else MassLumping.ROW_SUM,
         loads=loads, external_energy=boundary.external_energy(), vector_terms=vector_terms,
         forms_name="matrix" if continuum is None else "matrix+fibers",
-        loads_at=loads_at, apply_loads=apply_loads, rest_loads=np.zeros(2),
+        loads_at=loads_now.at, apply_loads=loads_now.apply, rest_loads=np.array(Loads.REST),
     )
     if physics.external_energy is not None:
         models.append("area_loads")
@@ -322,7 +314,7 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     stepper = Stepper(physics, plan.solver, plan.dt)
     boundary.update(0.0)
     return Simulation(plan, disc, u, boundary, stepper, models, time.perf_counter() - t0,
-                      fibers, membrane, warnings)
+                      loads_now, fibers, membrane, warnings)
 
 
 def _continuum_fibers(disc: Discretisation, fm: FiberModel, u, a_t):

@@ -132,11 +132,11 @@ class Pacing(Observer):
 
 class LiveFeed(Observer):
     """The activation of the step to t1 from a live feed (t -> a, read on rank 0 and
-    broadcast), set as the activation's live value before the step."""
+    broadcast), set as the loads' live value before the step (muscle_fenics/loads.py)."""
 
-    def __init__(self, feed, activation, comm):
-        self.feed, self.activation, self.comm = feed, activation, comm
+    def __init__(self, feed, loads, comm):
+        self.feed, self.loads, self.comm = feed, loads, comm
 
     def before(self, t1):
         a = self.feed(t1) if self.comm.rank == 0 else None
-        self.activation.live = float(self.comm.bcast(a, root=0))
+        self.loads.set_live(float(self.comm.bcast(a, root=0)))
