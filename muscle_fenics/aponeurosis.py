@@ -11,8 +11,13 @@ from __future__ import annotations
 import numpy as np
 
 from muscle_fenics.embedded import EmbeddedElements, EmbeddedTerm
+from muscle_fenics.embedding import EmbeddingError
 from muscle_fenics.membrane import MembraneLaw, TriangleMesh, membrane_forces, reference_geometry
 from muscle_fenics.state import StepState
+
+
+class SheetEmbeddingError(ValueError):
+    """Aponeurosis vertices that cannot be embedded in the grid."""
 
 
 class Membrane(EmbeddedTerm):
@@ -25,9 +30,12 @@ class Membrane(EmbeddedTerm):
         self.sheet = sheet
         self.law = law
         self.G, self.A0, self.axis = reference_geometry(sheet.points, sheet.triangles)
-        self.elements = EmbeddedElements(V, sheet.points, sheet.triangles,
-                                         what="membrane points", tolerance=tolerance,
-                                         symmetric=True)
+        try:
+            self.elements = EmbeddedElements(V, sheet.points, sheet.triangles,
+                                             what="membrane points", tolerance=tolerance,
+                                             symmetric=True)
+        except EmbeddingError as exc:
+            raise SheetEmbeddingError(str(exc)) from None
 
     def evaluate(self, state: StepState):
         """(W, r, K) at ``state`` (cached by ``state.version``)."""

@@ -37,7 +37,7 @@ import numpy as np
 import ufl
 
 from muscle_fenics.anchors import PENALTY, Anchors, cap_points
-from muscle_fenics.embedding import Embedding
+from muscle_fenics.embedding import Embedding, EmbeddingError
 from muscle_fenics.muscle import BoundaryKind, Supports
 
 ANCHOR_REFINEMENT = 8
@@ -50,6 +50,10 @@ class EndHolding(str, enum.Enum):
 
     NODES = "nodes"
     ANCHORS = "anchors"
+
+
+class PointLoadError(ValueError):
+    """Point loads that cannot be embedded in the grid (outside it)."""
 
 
 class LoadRegionError(ValueError):
@@ -186,7 +190,10 @@ class Boundary:
             return None
         positions = np.array([ld.position for ld in loads])
         forces = np.array([ld.force for ld in loads])
-        emb = Embedding(self.V, positions, what="point loads (boundary.loads.position)")
+        try:
+            emb = Embedding(self.V, positions, what="point loads (boundary.loads.position)")
+        except EmbeddingError as exc:
+            raise PointLoadError(str(exc)) from None
         return emb, forces[emb.owned]
 
     def _area_loads(self, u):

@@ -25,8 +25,8 @@ from mpi4py import MPI
 
 from muscle_fenics import checkpoint, ghost
 from muscle_fenics import petsc as mp
-from muscle_fenics.aponeurosis import Membrane
-from muscle_fenics.boundary import Boundary, LoadRegionError
+from muscle_fenics.aponeurosis import Membrane, SheetEmbeddingError
+from muscle_fenics.boundary import Boundary, LoadRegionError, PointLoadError
 from muscle_fenics.describe import Plan
 from muscle_fenics.describe import plan as describe_plan
 from muscle_fenics.discretisation import Discretisation, DiscretisationError, discretise
@@ -217,13 +217,13 @@ def build(scene: Scene, comm=None, plan: Plan | None = None) -> Simulation:
     p = plan or describe_plan(scene)
     try:
         return assemble(p, comm)
-    except EmbeddingError as exc:
+    except SheetEmbeddingError as exc:
         m = scene.membrane
-        if "membrane" in exc.what:
-            raise SceneError("membrane.file" if m.file else "membrane.enabled",
-                             m.file or True, str(exc)) from None
-        if "point load" in exc.what:
-            raise SceneError("boundary.loads", "point", str(exc)) from None
+        raise SceneError("membrane.file" if m.file else "membrane.enabled", m.file or True,
+                         str(exc)) from None
+    except PointLoadError as exc:
+        raise SceneError("boundary.loads", "point", str(exc)) from None
+    except EmbeddingError as exc:
         raise SceneError("grid.cells", scene.grid.cells, str(exc)) from None
     except DiscretisationError as exc:
         raise SceneError(exc.key, exc.value, exc.reason) from None
