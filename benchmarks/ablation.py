@@ -3,7 +3,7 @@
     python benchmarks/ablation.py --out docs [--arch pennate bipennate] [--cases shipped ...]
                                   [--cells 18 30 80 150] [--offsets 8] [--jobs 2] [--report]
 
-Every run follows the verification protocol (muscle_fenics/bench.py: the shipped scene, both
+Every run follows the verification protocol (muscle_fenics/apps/bench.py: the shipped scene, both
 tendon ends fixed, activation ramped 0 → 0.5 in 0.1 s and held to 0.2 s, ``newton``,
 Δt = 5 ms) in its own process. A case is a set of scene overrides that swaps ONE ingredient
 of the shipped coarse model (``CASES``); a case that changes the physics (softer sheets, no
@@ -14,7 +14,7 @@ Each case runs on ``--cells`` (grid.cells 18 / 30 / 80 / 150: 20 / 46 / 88 / 172
 unshifted lattice) and ``--offsets`` random lattice shifts (y and z, cell fractions, uniform
 in [0, 1), seeded: the x node planes stay on the tendon–belly junctions). Reported per case
 and grid: the mean peak-force error over the shifts and its spread ((max − min) / reference),
-the mean time-course error, and, at the held state (muscle_fenics.bench.held_state), the
+the mean time-course error, and, at the held state (muscle_fenics.apps.bench.held_state), the
 coarse/fine ratios of the fibers' mean stretch shortening (1 − λ̄_f), of the matrix's
 deviatoric energy and of the sheets' energy. Writes DIR/ablation.json (every run; stored
 runs are kept unless ``--rerun``) and DIR/ablation.md.
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.bench import _case_in_subprocess, compare
+from muscle_fenics.apps.bench import _case_in_subprocess, compare
 
 REFERENCE = ["model.kind=reference", "reference.cell_size=0.006"]
 """The truth of every case: the O-grid at 6 mm (Q2, conforming to sheets and junctions)."""

@@ -39,7 +39,7 @@ def main():
     results = []
     for name, scene, extra in CASES:
         with tempfile.TemporaryDirectory() as tmp:
-            cmd = [sys.executable, "-m", "muscle_fenics.cli", "run", str(SCENES / scene),
+            cmd = [sys.executable, "-m", "muscle_fenics.apps.cli", "run", str(SCENES / scene),
                    "--out", tmp, "--quiet", "--realtime", "--set",
                    f"solver.t_end={args.t_end}", "--set", "output.fields_every=0", *extra]
             proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -69,7 +69,7 @@ class Outcome:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "muscle_fenics.cli", *args]
+    return [sys.executable, "-m", "muscle_fenics.apps.cli", *args]
 
 
 def _env() -> dict:
@@ -80,7 +80,7 @@ def _env() -> dict:
 
 def schema_cases(rng) -> list[Case]:
     """Absurd values for the keys of the schema (a seeded sample)."""
-    from muscle_fenics.scene import schema_markdown
+    from muscle_fenics.config.scene import schema_markdown
 
     keys = []
     for line in schema_markdown().splitlines()[2:]:
@@ -275,7 +275,7 @@ INTERRUPT_ARGS = ["--set", "solver.t_end=3.0", "--set", "solver.dt=0.005",
 
 
 def interrupt_campaign(n: int, rng) -> list[dict]:
-    from muscle_fenics.series import read_series
+    from muscle_fenics.run.series import read_series
 
     scene = str(SCENES / "bipennate.toml")
     with tempfile.TemporaryDirectory() as tmp:  # the uninterrupted run: only its forces

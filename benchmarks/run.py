@@ -23,8 +23,8 @@ import time
 import tomllib
 from pathlib import Path
 
-from muscle_fenics.scene import apply_overrides, scene_from_dict
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import apply_overrides, scene_from_dict
 from muscle_fenics.stepping.report import StepFailure
 
 SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"

@@ -42,10 +42,10 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from muscle_fenics import petsc as mp
-from muscle_fenics.matrix import TISSUES
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
+from muscle_fenics.physics.matrix import TISSUES
+from muscle_fenics.solve import petsc as mp
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "demos" / "scenes" / "parallel.toml"

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
 
 SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
 CASES = [(150, 20), (300, 50), (600, 100), (1500, 100), (3000, 100)]

@@ -39,7 +39,7 @@ def sets(h: float, steps: int) -> list[str]:
 def run(h: float, ranks: int, steps: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
-        args = [sys.executable, "-m", "muscle_fenics.cli", "run", str(SCENE), "--out",
+        args = [sys.executable, "-m", "muscle_fenics.apps.cli", "run", str(SCENE), "--out",
                 str(out), "--quiet", "--max-memory", "22G"]
         for s in sets(h, steps):
             args += ["--set", s]

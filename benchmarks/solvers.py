@@ -4,7 +4,7 @@ scenes from 20 to 656 hexes.
     python benchmarks/solvers.py --out benchmarks/results/solvers [--grids 18 80 150 608]
                                  [--arch parallel pennate bipennate] [--repeats 3]
 
-Protocol: the verification protocol (muscle_fenics/bench.py: a ramped 0 → 0.5 in 0.1 s, held
+Protocol: the verification protocol (muscle_fenics/apps/bench.py: a ramped 0 → 0.5 in 0.1 s, held
 to 0.2 s, Δt = 5 ms, both tendon ends fixed), ``newton`` and ``linearized``. Settings, each
 adding one change to the one before:
 
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.bench import _case_in_subprocess
+from muscle_fenics.apps.bench import _case_in_subprocess
 
 PREVIOUS_LU = 'solver.petsc={pc_factor_mat_solver_type="petsc", pc_factor_mat_ordering_type="nd"}'
 SETTINGS = {

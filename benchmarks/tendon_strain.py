@@ -46,9 +46,9 @@ def junction_points(x: float, radius: float) -> np.ndarray:
 
 
 def measure(scene_path: Path, overrides: list[str]) -> dict:
-    from muscle_fenics.probes import probe
-    from muscle_fenics.scene import load_scene
-    from muscle_fenics.simulation import build
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.run.probes import probe
 
     scene = load_scene(scene_path, PROTOCOL + overrides)
     sim = build(scene)

@@ -5,7 +5,7 @@ references, for the three shipped architectures.
                                       [--report] [--quick] [--ogrid-sizes H ...]
                                       [--tet-sizes H ...]
 
-Protocol (every model, muscle_fenics/bench.py): the shipped scene, both tendon ends fixed,
+Protocol (every model, muscle_fenics/apps/bench.py): the shipped scene, both tendon ends fixed,
 isometric, activation ramped 0 → 0.5 in 0.1 s and held to 0.2 s, ``newton``, Δt = 5 ms (40
 steps). Recorded: the insertion tendon force over time and the displacement at 27 probe
 points inside the belly (template points u ∈ {0.2, 0.5, 0.8}, v, w ∈ {0.25, 0.5, 0.75},
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.bench import _case_in_subprocess, compare
+from muscle_fenics.apps.bench import _case_in_subprocess, compare
 
 OGRID_SIZES = (0.0145, 0.006, 0.0045)
 TET_SIZES = (0.006, 0.0045)

@@ -2,7 +2,7 @@
 # # From raw EMG to tendon force
 #
 # The whole chain on the shipped synthetic record (`demos/scenes/emg_raw.csv`, made by
-# `muscle_fenics/synthetic_emg.py`: band-limited noise modulated by two bursts to 60 % and
+# `muscle_fenics/signals/synthetic_emg.py`: band-limited noise modulated by two bursts to 60 % and
 # 90 % of MVC, with an MVC recording `emg_mvc.csv`): band-pass 20–450 Hz, rectification, 6 Hz
 # envelope, normalisation by the MVC envelope peak, Zajac's activation dynamics — zero-phase
 # (offline) and causal (what a live stream allows) — then the bipennate muscle on its coarse
@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from muscle_fenics import emg
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
-from muscle_fenics.synthetic_emg import envelope_of_record
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
+from muscle_fenics.signals import emg
+from muscle_fenics.signals.synthetic_emg import envelope_of_record
 
 SCENES = Path(__file__).resolve().parent / "scenes"
 parser = argparse.ArgumentParser(description=__doc__)

@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from muscle_fenics.describe import plan
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
-from muscle_fenics.wire import run_wire
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.apps.wire import run_wire
+from muscle_fenics.config.describe import plan
+from muscle_fenics.config.scene import load_scene
 
 SCENES = Path(__file__).resolve().parent / "scenes"
 SETS = {"shipped": SCENES, "paper": SCENES / "paper"}

@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from muscle_fenics.embedding import Embedding
-from muscle_fenics.probes import max_principal_strain
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
+from muscle_fenics.embedded.embedding import Embedding
+from muscle_fenics.run.probes import max_principal_strain
 
 SCENES = Path(__file__).resolve().parent / "scenes"
 parser = argparse.ArgumentParser(description=__doc__)
@@ -70,7 +70,7 @@ def scene_file(arch):
 def patch_position(path):
     """The top of the muscle (largest y) at mid-length: where the surface's vertices near
     the middle cross-section reach highest."""
-    from muscle_fenics.describe import make_surface
+    from muscle_fenics.config.describe import make_surface
 
     surface = make_surface(load_scene(path))
     lo, hi = surface.bounds
@@ -154,7 +154,7 @@ for a in () if args.no_strain else STRAIN_ACTIVATIONS:
     P = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z_plane)])
     inside = surface.inside(P)
     P = P[inside]
-    from muscle_fenics.probes import probe
+    from muscle_fenics.run.probes import probe
 
     u = probe(sim.u, P)
     e = max_principal_strain(sim.u, P)

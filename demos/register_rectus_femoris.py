@@ -26,9 +26,9 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from muscle_fenics.personalise import personalise
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.personalise import personalise
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,7 +6,7 @@
     Ψ_vol = K/2 (J − 1)².
 
 The split lets the discretisation integrate Ψ_vol differently from Ψ_dev (selective reduced
-integration against volumetric locking, see muscle_fenics/matrix.py).
+integration against volumetric locking, see muscle_fenics/physics/matrix.py).
 
 The energy is the definition. For speed the deviatoric part also has its stress in closed form,
 S = 2 ∂Ψ_dev/∂C with ψ1 = ∂Ψ/∂Ī1 = C10 + 2 C20 (Ī1−3) + C11 (Ī2−3),

@@ -1,7 +1,7 @@
 """A structured hexahedral O-grid of a body of revolution, conforming to the fiber template.
 
 The typical muscle is the image of its template cuboid (u, v, w) ∈ [0, 1]³ under the morph
-x = x_a + u (x_b − x_a), (y, z) = m r(x) D(v, w) (muscle_fenics/architecture.py; D is Nowell's
+x = x_a + u (x_b − x_a), (y, z) = m r(x) D(v, w) (muscle_fenics/model/architecture.py; D is Nowell's
 square-to-disk map, m the margin), plus the tendons and the outer shell between m r(x) and
 r(x). The O-grid meshes exactly that:
 

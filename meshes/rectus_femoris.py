@@ -57,7 +57,7 @@ def rectus_femoris(n_axial: int = 96, n_around: int = 64, placed: bool = True):
     centres = np.array([[0.0, cy[0], 0.0], [LENGTH, cy[-1], 0.0]])
     vertices, triangles = closed_tube(ring, len(s), n_around, centres)
     if placed:
-        from muscle_fenics.registration import rotation_matrix
+        from muscle_fenics.apps.registration import rotation_matrix
 
         vertices = vertices @ rotation_matrix(PLACEMENT_ANGLES).T + np.asarray(PLACEMENT_ORIGIN)
     return vertices, triangles

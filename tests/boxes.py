@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from muscle_fenics.scene import scene_from_dict
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import scene_from_dict
 
 
 def box_scene(tissue="muscle", stretch=1.2, cells=(3, 1, 1), kind="roller",

@@ -40,8 +40,8 @@ def tmp_out(tmp_path_factory):
 
 def raster_for(scene):
     """The lattice a scene's embedded model is built on."""
-    from muscle_fenics.describe import plan
-    from muscle_fenics.discretisation import raster_of
+    from muscle_fenics.config.describe import plan
+    from muscle_fenics.discretise.discretisation import raster_of
 
     p = plan(scene)
     return raster_of(p.muscle, p.grid)
@@ -62,7 +62,7 @@ def cli_env() -> dict:
 
 
 def cli_command(*args: str) -> list[str]:
-    return [sys.executable, "-m", "muscle_fenics.cli", *args]
+    return [sys.executable, "-m", "muscle_fenics.apps.cli", *args]
 
 
 def forces_serial_and_on_two_ranks(args: list[str], tmp_path: Path):
@@ -89,7 +89,7 @@ def forces_serial_and_on_two_ranks(args: list[str], tmp_path: Path):
 def run_rejected(scene_name: str, override: str, tmp_path: Path, capsys) -> str:
     """Run a shipped scene with one bad ``--set``: the CLI must exit with status 2 and no
     traceback; returns its stderr."""
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     status = main(["run", str(SCENES / f"{scene_name}.toml"), "--out", str(tmp_path),
                    "--quiet", "--set", override])

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 from conftest import SCENES
 
-from muscle_fenics.describe import make_activation
-from muscle_fenics.scene import SceneError, load_scene, scene_from_dict
+from muscle_fenics.config.describe import make_activation
+from muscle_fenics.config.scene import SceneError, load_scene, scene_from_dict
 
 
 def test_constant_and_ramp():

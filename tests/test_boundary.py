@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from muscle_fenics.boundary import ramp
-from muscle_fenics.scene import SceneError, scene_from_dict
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import SceneError, scene_from_dict
+from muscle_fenics.physics.boundary import ramp
 
 
 def _muscle(loads, scheme="quasistatic"):
@@ -108,8 +108,8 @@ def test_prescribed_insertion_displacement_does_the_work_the_matrix_stores(model
     8 load steps), equals the stored energy (the matrix's, plus on the lattice the anchor
     springs', below 1 % of it; the ghost penalty, which stores energy of its own, is off), on
     the lattice (anchors) and on the reference (Dirichlet nodes)."""
-    from muscle_fenics.matrix import Matrix
-    from muscle_fenics.petsc import SplitForm
+    from muscle_fenics.physics.matrix import Matrix
+    from muscle_fenics.solve.petsc import SplitForm
 
     d = np.array([0.004, 0.002, 0.0])
     scene = scene_from_dict({
@@ -153,7 +153,7 @@ def test_support_points_in_a_sliver_the_lattice_dropped_are_still_held():
     spacing) instead of refusing the scene: every support point is embedded once."""
     from conftest import SCENES
 
-    from muscle_fenics.scene import load_scene
+    from muscle_fenics.config.scene import load_scene
 
     scene = load_scene(SCENES / "pennate.toml", ["grid.cells=30", "grid.offset=[0.0, 0.807, 0.097]",
                                                  "membrane.enabled=false"])

@@ -12,8 +12,8 @@ import pytest
 from analytic import uniaxial
 from conftest import SCENES, cli_command, cli_env
 
-from muscle_fenics.cli import main
-from muscle_fenics.materials import MUSCLE
+from muscle_fenics.apps.cli import main
+from muscle_fenics.model.materials import MUSCLE
 
 SUMMARY_KEYS = {
     "n_cells", "n_dofs", "n_steps", "wall_s", "steps_per_s", "newton_iterations",
@@ -59,9 +59,9 @@ def test_uniaxial_scene_end_to_end(tmp_path, capsys):
 
 def test_max_principal_strain_of_uniaxial_stretch(comm, tmp_out):
     """For F = diag(λ, μ, μ), λ > 1, the largest Green–Lagrange strain is (λ² − 1)/2."""
-    from muscle_fenics.output import FieldsWriter
-    from muscle_fenics.scene import load_scene
-    from muscle_fenics.simulation import build
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.run.output import FieldsWriter
 
     scene = load_scene(SCENES / "uniaxial.toml", ["solver.dt=0.5"])
     sim = build(scene)
@@ -169,8 +169,8 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
     coarsest candidate grid whose force time-course error is within the tolerance; that error
     bounds the peak-force error (|max|F| − max|F_ref|| ≤ max|F − F_ref|); another window is
     another calibration."""
-    from muscle_fenics import autores
-    from muscle_fenics.autores import choose
+    from muscle_fenics.apps import autores
+    from muscle_fenics.apps.autores import choose
 
     monkeypatch.setenv("MUSCLE_FENICS_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(autores, "CANDIDATES", (1, 18, 40, 80))  # the suite's time budget
@@ -209,7 +209,7 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
     ("", "--out is empty"), ("FILE", "is a file"), ("FILE/sub", "lies under the file")],
     ids=["empty", "a-file", "under-a-file"])
 def test_unusable_output_folder_is_one_line(out, expected, tmp_path, capsys):
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     (tmp_path / "f.txt").write_text("x")
     out = out.replace("FILE", str(tmp_path / "f.txt"))
@@ -222,7 +222,7 @@ def test_unusable_output_folder_is_one_line(out, expected, tmp_path, capsys):
 def test_text_encodings(tmp_path, capsys):
     """A CSV with a UTF-8 byte-order mark (what spreadsheets write) is read; a scene that is
     not UTF-8 is one clear line."""
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     (tmp_path / "a.csv").write_bytes(b"\xef\xbb\xbftime_s,activation\n0,0\n1,1\n")
     assert main(["check", str(SCENES / "parallel.toml"), "--set",
@@ -239,7 +239,7 @@ def test_summary_is_valid_json_with_non_finite_values(tmp_path):
 
     from mpi4py import MPI
 
-    from muscle_fenics.output import write_summary
+    from muscle_fenics.run.output import write_summary
 
     write_summary(tmp_path / "s.json", {"a": float("nan"), "b": [1.0, float("inf")], "c": 2},
                   MPI.COMM_SELF)

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from conftest import raster_for
 
-from muscle_fenics.describe import make_surface
-from muscle_fenics.embedding import Embedding, EmbeddingError, q1_shape
-from muscle_fenics.grid import Grid
-from muscle_fenics.petsc import ADD, REVERSE
-from muscle_fenics.scene import scene_from_dict
+from muscle_fenics.config.describe import make_surface
+from muscle_fenics.config.scene import scene_from_dict
+from muscle_fenics.discretise.grid import Grid
+from muscle_fenics.embedded.embedding import Embedding, EmbeddingError, q1_shape
+from muscle_fenics.solve.petsc import ADD, REVERSE
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""EMG to activation (muscle_fenics/emg.py), real time (live.py) and OpenSim storage files
+"""EMG to activation (muscle_fenics/signals/emg.py), real time (live.py) and OpenSim storage files
 (opensim.py): filters against closed forms, activation dynamics against their closed forms
 and a hand recursion, causal lag, streaming = offline causal, .sto round trip, pacing, bad
 records."""
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from conftest import SCENES, cli_command, cli_env
 
-from muscle_fenics import emg
-from muscle_fenics.opensim import read_sto, write_sto
-from muscle_fenics.synthetic_emg import envelope_of_record, synthetic
+from muscle_fenics.signals import emg
+from muscle_fenics.signals.opensim import read_sto, write_sto
+from muscle_fenics.signals.synthetic_emg import envelope_of_record, synthetic
 
 FS = 2000.0
 
@@ -118,7 +118,7 @@ def test_storage_round_trip(tmp_path):
 
 @pytest.mark.skip_in_parallel
 def test_run_writes_forces_sto_and_reads_an_opensim_activation(tmp_path):
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     t = np.linspace(0, 0.1, 21)
     write_sto(tmp_path / "exc.sto", "excitations", ["time", "rf", "vl"],
@@ -177,7 +177,7 @@ BAD = [
 @pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("case, header, expected", BAD, ids=[b[0] for b in BAD])
 def test_bad_emg_is_one_clear_line(case, header, expected, tmp_path, capsys):
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     t = np.arange(0, 0.5, 1 / FS)
     x = np.sin(2 * np.pi * 80 * t)

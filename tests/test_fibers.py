@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 from conftest import SCENES, forces_serial_and_on_two_ranks, run_rejected
 
-from muscle_fenics.architecture import (
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.describe import fiber_model, make_morph, make_surface
+from muscle_fenics.config.scene import SceneError, load_scene, scene_from_dict
+from muscle_fenics.model.architecture import (
     Architecture,
     disk_to_square,
     make_fibers,
@@ -16,9 +19,6 @@ from muscle_fenics.architecture import (
     square_to_disk,
     sunflower,
 )
-from muscle_fenics.describe import fiber_model, make_morph, make_surface
-from muscle_fenics.scene import SceneError, load_scene, scene_from_dict
-from muscle_fenics.simulation import build
 
 
 def test_square_disk_map_round_trip():
@@ -132,7 +132,7 @@ def test_linearized_follows_newton_on_the_verification_ramp(arch):
     Newton to convergence, coarse grid, a → 0.5 in 0.1 s, held to 0.2 s (the verification
     protocol, 200 MPa aponeurosis): the final tendon forces agree within 1 % (measured
     0.4 / 0.2 / 0.04 %; fv linearised at rest instead: 3.5 / 12.3 / 2.6 %)."""
-    from muscle_fenics.bench import run_protocol
+    from muscle_fenics.apps.bench import run_protocol
 
     lin = run_protocol(arch, ["solver.scheme=linearized"])
     newton = run_protocol(arch, ["solver.scheme=newton"])

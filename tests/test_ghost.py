@@ -1,4 +1,4 @@
-"""The ghost penalty on cut hexes (muscle_fenics/ghost.py): consistent for affine fields,
+"""The ghost penalty on cut hexes (muscle_fenics/embedded/ghost.py): consistent for affine fields,
 symmetric positive semi-definite, absent between full hexes, and what it is for: Newton on a
 fine rasterised grid without crawling line searches."""
 
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from conftest import SCENES
 
-from muscle_fenics.ghost import GhostPenalty
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
-from muscle_fenics.state import StepState
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
+from muscle_fenics.embedded.ghost import GhostPenalty
+from muscle_fenics.solve.state import StepState
 
 
 def _penalty(sim, fraction_values=None):

@@ -8,12 +8,12 @@ import pytest
 import ufl
 from conftest import raster_for
 
-from muscle_fenics.describe import make_surface, tissue_classifier
-from muscle_fenics.grid import Grid, gauss_1d, rasterise, rule_degree, subbox_weights
+from muscle_fenics.config.describe import make_surface, tissue_classifier
+from muscle_fenics.config.scene import scene_from_dict
+from muscle_fenics.discretise.grid import Grid, gauss_1d, rasterise, rule_degree, subbox_weights
 from muscle_fenics.meshes.box import box_surface
 from muscle_fenics.meshes.cylinder import generalized_cylinder
-from muscle_fenics.scene import scene_from_dict
-from muscle_fenics.surface import Surface
+from muscle_fenics.model.surface import Surface
 
 MUSCLE = dict(length=0.1, belly_radius=0.02, tendon_radius=0.0085, tendon_length=0.015)
 
@@ -139,7 +139,7 @@ def test_cylinder_sits_inside_its_grid():
 def test_surface_file_scene_rasterises_like_the_generated_muscle():
     from conftest import SCENES
 
-    from muscle_fenics.scene import load_scene
+    from muscle_fenics.config.scene import load_scene
 
     from_file = load_scene(SCENES / "surface.toml")
     generated = load_scene(SCENES / "muscle.toml")
@@ -156,9 +156,13 @@ def test_flat_aponeuroses_get_node_planes(cells):
     pennate muscle's sheets are curved (none is aligned); a z shift is refused by name."""
     from conftest import SCENES
 
-    from muscle_fenics.describe import plan
-    from muscle_fenics.discretisation import DiscretisationError, planar_sheets, raster_of
-    from muscle_fenics.scene import load_scene
+    from muscle_fenics.config.describe import plan
+    from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.discretise.discretisation import (
+        DiscretisationError,
+        planar_sheets,
+        raster_of,
+    )
 
     p = plan(load_scene(SCENES / "bipennate.toml", [f"grid.cells={cells}",
                                                     "grid.align_sheets=true",

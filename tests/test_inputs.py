@@ -13,7 +13,7 @@ import pytest
 from conftest import SCENES, run_rejected
 
 from muscle_fenics.meshes.box import box_surface
-from muscle_fenics.surface import SurfaceError, crossing_triangles, load_surface
+from muscle_fenics.model.surface import SurfaceError, crossing_triangles, load_surface
 
 pytestmark = pytest.mark.skip_in_parallel
 
@@ -71,7 +71,7 @@ def test_tendons_must_fit_and_springs_need_a_tendon(tmp_path, capsys):
 
 def test_an_all_belly_muscle_runs(tmp_path):
     """tendon_length = 0 with fibers: the fibers end just inside the end caps and pull."""
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     out = tmp_path / "o"
     assert main(["run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet",
@@ -83,7 +83,7 @@ def test_an_all_belly_muscle_runs(tmp_path):
 
 
 def test_the_budget_refuses_what_does_not_fit(tmp_path, capsys):
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     scene = str(SCENES / "bipennate.toml")
     assert main(["run", scene, "--out", str(tmp_path / "o"), "--max-memory", "100M"]) == 2
@@ -97,11 +97,11 @@ def test_the_budget_refuses_what_does_not_fit(tmp_path, capsys):
 
 
 def test_the_memory_estimate_is_within_a_factor_of_the_measured_peaks():
-    """The model of muscle_fenics/budget.py against peak resident sizes measured with
+    """The model of muscle_fenics/discretise/budget.py against peak resident sizes measured with
     /usr/bin/time on this code (docs/benchmarks.md): within -10 % / +30 % (conservative)."""
-    from muscle_fenics.budget import estimate
-    from muscle_fenics.describe import plan
-    from muscle_fenics.scene import load_scene
+    from muscle_fenics.config.describe import plan
+    from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.discretise.budget import estimate
 
     measured_MB = [(("bipennate", ["grid.cells=656"]), 280),
                    (("bipennate", ["grid.cells=5000"]), 983),

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from conftest import SCENES, jacobian_errors
 
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
 
 FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
 

@@ -12,17 +12,17 @@ import ufl
 from mpi4py import MPI
 from scipy.spatial.transform import Rotation
 
-from muscle_fenics.aponeurosis import Membrane
+from muscle_fenics.embedded.aponeurosis import Membrane
 from muscle_fenics.forms.membrane import membrane_energy_density
-from muscle_fenics.membrane import (
+from muscle_fenics.physics.membrane import (
     MembraneForm,
     MembraneLaw,
     TriangleMesh,
     membrane_forces,
     reference_geometry,
 )
-from muscle_fenics.petsc import ADD, REVERSE
-from muscle_fenics.state import StepState
+from muscle_fenics.solve.petsc import ADD, REVERSE
+from muscle_fenics.solve.state import StepState
 
 LAW = MembraneLaw(youngs_modulus=2e6, poisson_ratio=0.35, thickness=1e-3)
 LAWS = {
@@ -243,8 +243,8 @@ def test_membrane_in_parallel_equals_serial():
 def test_shipped_pennate_scenes_assemble_the_membrane():
     from conftest import SCENES
 
-    from muscle_fenics.scene import load_scene
-    from muscle_fenics.simulation import build
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import load_scene
 
     for name, n_sheets in (("pennate", 2), ("bipennate", 3)):
         sim = build(load_scene(SCENES / f"{name}.toml", ["output.fields_every=0"]))
@@ -264,9 +264,9 @@ def test_aponeurosis_sheets_hold_the_fiber_ends():
     chordal error of the triangulation."""
     from conftest import SCENES
 
-    from muscle_fenics import architecture as arch
-    from muscle_fenics.describe import fiber_model, make_morph, make_surface
-    from muscle_fenics.scene import load_scene
+    from muscle_fenics.config.describe import fiber_model, make_morph, make_surface
+    from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.model import architecture as arch
 
     scene = load_scene(SCENES / "pennate.toml")
     surface = make_surface(scene)
@@ -298,7 +298,7 @@ def test_bad_membrane_inputs(tmp_path, capsys, override, key):
 
 
 def test_membrane_needs_an_aponeurosis_or_a_file():
-    from muscle_fenics.scene import SceneError, scene_from_dict
+    from muscle_fenics.config.scene import SceneError, scene_from_dict
 
     with pytest.raises(SceneError, match="membrane.enabled = True: the parallel scene has no"):
         scene_from_dict({"geometry": {"kind": "muscle"}, "fibers": {"architecture": "parallel"},
@@ -309,8 +309,8 @@ def test_membrane_file_outside_the_grid_is_a_clear_error(tmp_out):
     import meshio
     from conftest import SCENES
 
-    from muscle_fenics.scene import SceneError, load_scene
-    from muscle_fenics.simulation import build
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import SceneError, load_scene
 
     path = tmp_out / "sheet.stl"
     if MPI.COMM_WORLD.rank == 0:

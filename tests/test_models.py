@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 from conftest import SCENES
 
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
 
 SHORT = ["output.fields_every=0", "solver.t_end=0.02"]
 CASES = {

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import SCENES, forces_serial_and_on_two_ranks, run_rejected
 
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
 
 QUASISTATIC_A1 = ["activation.constant=1.0", "solver.scheme=quasistatic", "solver.t_end=0.05",
                   "solver.dt=0.01", "output.fields_every=0"]
@@ -58,7 +58,7 @@ def test_patch_load_spreads_its_force(tmp_out):
     assert np.allclose(total, [0.0, 2.0, 0.0], atol=1e-12)
     assert np.all(np.linalg.norm(patch.points - [0.05, 0.02, 0.0], axis=1) <= 0.01)
     sim.stepper.advance(0.0, 0.01)
-    from muscle_fenics.probes import probe
+    from muscle_fenics.run.probes import probe
 
     u = patch.displacement(probe(sim.u, patch.points))
     assert u[1] > 0 and abs(u[1]) > 5 * abs(u[0])

@@ -15,12 +15,12 @@ from boxes import solve
 from conftest import SCENES, forces_serial_and_on_two_ranks
 from mpi4py import MPI
 
-from muscle_fenics import architecture as arch
-from muscle_fenics.describe import plan
+from muscle_fenics.config.describe import plan
+from muscle_fenics.config.scene import load_scene
 from muscle_fenics.forms.active_fiber import hill_tension
-from muscle_fenics.hill import ForceLength, ForceVelocity, HillLaw
-from muscle_fenics.materials import MUSCLE, TENDON
-from muscle_fenics.scene import load_scene
+from muscle_fenics.model import architecture as arch
+from muscle_fenics.model.materials import MUSCLE, TENDON
+from muscle_fenics.physics.hill import ForceLength, ForceVelocity, HillLaw
 
 LAWS = [HillLaw(), HillLaw(force_velocity=ForceVelocity.PAPER), HillLaw(passive=True),
         HillLaw(force_length=ForceLength.NONE, force_velocity=ForceVelocity.NONE)]
@@ -78,7 +78,7 @@ def test_continuum_fiber_field_matches_the_discrete_fibers(name):
 def test_reference_fiber_content_equals_the_discrete_fibers(comm, mesh):
     """∫ n_A dV = total fiber length (fibers per area × length), on both reference meshes
     with the sub-sampled density, against the discrete polylines."""
-    from muscle_fenics.simulation import build
+    from muscle_fenics.apps.simulation import build
 
     for name in ("parallel", "bipennate"):
         scene = load_scene(SCENES / f"{name}.toml", ["model.kind=reference",
@@ -100,7 +100,7 @@ def test_reference_fiber_content_equals_the_discrete_fibers(comm, mesh):
 def test_p2_tetrahedra_match_the_uniaxial_closed_form(tissue, stretch, comm):
     """The reference discretisation (gmsh tetrahedra, P2, one volume point per cell) of the
     roller box: homogeneous uniaxial stretch, nominal force against the closed form."""
-    from muscle_fenics.scene import apply_overrides, scene_from_dict
+    from muscle_fenics.config.scene import apply_overrides, scene_from_dict
 
     data = {"geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
             "materials": {"matrix": tissue},
@@ -128,7 +128,7 @@ def test_reference_on_two_ranks_gives_the_serial_forces(tmp_path):
 
 # ------------------------------------------------------------------ the O-grid reference
 def _typical_muscle():
-    from muscle_fenics.describe import plan
+    from muscle_fenics.config.describe import plan
 
     return plan(load_scene(SCENES / "bipennate.toml")).muscle
 
@@ -146,7 +146,7 @@ def test_ogrid_volume_converges_at_fourth_order():
     """The O-grid's 27-node hexes put every geometry node on the body of revolution: the
     volume error of isoparametric quadratic cells falls as h⁴ (h ∝ 1/n, n the cells across
     the template square; measured 3.5–3.8 over n = 2, 4, 6)."""
-    from muscle_fenics.reference import ConformingGrid
+    from muscle_fenics.discretise.reference import ConformingGrid
 
     m = _typical_muscle()
     exact = _revolution_volume()
@@ -168,8 +168,8 @@ def test_probes_on_the_curved_ogrid():
     polynomial extrapolated there can — measured 16 mm for a 0.2 mm field.)"""
     import dolfinx
 
-    from muscle_fenics.probes import probe
-    from muscle_fenics.reference import ConformingGrid
+    from muscle_fenics.discretise.reference import ConformingGrid
+    from muscle_fenics.run.probes import probe
 
     m = _typical_muscle()
     g = ConformingGrid.ogrid(MPI.COMM_WORLD, m.morph, 0.0, 0.1, 0.006, m.is_tendon)
@@ -181,7 +181,7 @@ def test_probes_on_the_curved_ogrid():
     rng = np.random.default_rng(2)
     lo, hi = m.surface.bounds
     pts = rng.uniform(lo, hi, (3000, 3))
-    from muscle_fenics.bench import probe_points
+    from muscle_fenics.apps.bench import probe_points
 
     pts = np.vstack([probe_points(m.morph), pts[m.surface.inside(pts)][:400]])
     got = probe(u, pts)
@@ -199,8 +199,8 @@ def test_probes_on_the_curved_ogrid():
 def test_ogrid_conforms_to_the_sheets_and_the_junctions():
     """The template sheets, triangulated on the O-grid's own faces, have every vertex on a
     geometry node of the mesh, and no hex straddles a tendon–belly junction."""
-    from muscle_fenics import architecture as arch
-    from muscle_fenics.reference import ConformingGrid
+    from muscle_fenics.discretise.reference import ConformingGrid
+    from muscle_fenics.model import architecture as arch
 
     m = _typical_muscle()
     g = ConformingGrid.ogrid(MPI.COMM_SELF, m.morph, 0.0, 0.1, 0.008, m.is_tendon)

@@ -1,4 +1,4 @@
-"""Registration of the generic muscle onto a target (muscle_fenics/registration.py,
+"""Registration of the generic muscle onto a target (muscle_fenics/apps/registration.py,
 personalise.py, closest.py, attraction.py): exact closest points, the attraction term's
 tangent, recovery of known similarity and affine transforms (surface, fibers), the registered
 scene against the generic one, bad targets, 2 ranks against serial."""
@@ -14,10 +14,10 @@ import pytest
 from conftest import SCENES, cli_command, cli_env, jacobian_errors
 from mpi4py import MPI
 
-from muscle_fenics.closest import TriangleSearch, project_on_triangles
+from muscle_fenics.apps.registration import solid_moments
+from muscle_fenics.config.scene import load_scene
 from muscle_fenics.meshes.cylinder import generalized_cylinder
-from muscle_fenics.registration import solid_moments
-from muscle_fenics.scene import load_scene
+from muscle_fenics.model.closest import TriangleSearch, project_on_triangles
 
 # the parallel scene, light: 6 fibers × 4 segments, no springs
 LIGHT = ["fibers.n_fibers=6", "fibers.segments_per_fiber=4", "tendon_springs.enabled=false",
@@ -62,12 +62,12 @@ def test_attraction_tangent_matches_central_differences():
     Jacobian against central differences of the SNES residual."""
     import dolfinx
 
-    from muscle_fenics.attraction import Attraction
-    from muscle_fenics.describe import plan
-    from muscle_fenics.discretisation import discretise
-    from muscle_fenics.matrix import Matrix
-    from muscle_fenics.options import ModelKind, Scheme, SolverOptions
-    from muscle_fenics.registration import regulariser_laws
+    from muscle_fenics.apps.registration import regulariser_laws
+    from muscle_fenics.config.describe import plan
+    from muscle_fenics.config.options import ModelKind, Scheme, SolverOptions
+    from muscle_fenics.discretise.discretisation import discretise
+    from muscle_fenics.embedded.attraction import Attraction
+    from muscle_fenics.physics.matrix import Matrix
     from muscle_fenics.solve.problem import Physics
     from muscle_fenics.stepping.stepper import Stepper
 
@@ -99,7 +99,7 @@ def _write_surface(path: Path, v, t):
 
 
 def _register(tmp: Path, target: Path, overrides, scene="parallel.toml"):
-    from muscle_fenics.personalise import personalise
+    from muscle_fenics.apps.personalise import personalise
 
     s = load_scene(SCENES / scene, [*LIGHT, *overrides])
     return personalise(s, tmp, str(target), log=lambda m: None)
@@ -123,11 +123,11 @@ def test_known_transform_is_recovered(kind, tmp_path_factory):
     of the generic surface: the registered surface lies on it to below 1 % of the cell size
     and the fibers are the transform's image: lengths × s (similarity) or directions A d/|A d|
     (affine) within 1e-3."""
-    from muscle_fenics.registration import rotation_matrix
+    from muscle_fenics.apps.registration import rotation_matrix
 
     out = _shared_dir(tmp_path_factory, kind)
     scene = load_scene(SCENES / "parallel.toml", LIGHT)
-    from muscle_fenics.describe import make_surface, plan
+    from muscle_fenics.config.describe import make_surface, plan
 
     generic = make_surface(scene)
     if kind == "similarity":
@@ -162,8 +162,8 @@ def test_known_transform_is_recovered(kind, tmp_path_factory):
 def test_identity_registration_gives_the_generic_force(tmp_path):
     """Registered onto itself, the personalised scene (surface file, tendon surfaces, fiber,
     spring and held-point files) runs and gives the generic scene's tendon force."""
-    from muscle_fenics.describe import make_surface
-    from muscle_fenics.simulation import build
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.describe import make_surface
 
     base = ["fibers.n_fibers=6", "fibers.segments_per_fiber=4", "solver.t_end=0.03",
             "activation.constant=0.5", "solver.scheme=newton"]
@@ -189,8 +189,8 @@ def test_identity_registration_gives_the_generic_force(tmp_path):
 def test_two_ranks_equal_serial(tmp_path_factory):
     """The registration on COMM_WORLD (two ranks under mpirun) and on COMM_SELF give the same
     registered surface."""
-    from muscle_fenics.describe import make_surface
-    from muscle_fenics.personalise import personalise
+    from muscle_fenics.apps.personalise import personalise
+    from muscle_fenics.config.describe import make_surface
 
     out = _shared_dir(tmp_path_factory, "mpi")
     scene = load_scene(SCENES / "parallel.toml", LIGHT)
@@ -215,7 +215,7 @@ def _cli(args, tmp_path):
 @pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("case", ["open", "empty", "unreadable", "mm", "far-no-prealign"])
 def test_bad_targets_exit_2_with_one_line(case, tmp_path):
-    from muscle_fenics.describe import make_surface
+    from muscle_fenics.config.describe import make_surface
 
     scene = load_scene(SCENES / "parallel.toml")
     g = make_surface(scene)
@@ -245,7 +245,7 @@ def test_bad_targets_exit_2_with_one_line(case, tmp_path):
 
 @pytest.mark.skip_in_parallel
 def test_far_target_works_with_prealignment(tmp_path):
-    from muscle_fenics.describe import make_surface
+    from muscle_fenics.config.describe import make_surface
 
     g = make_surface(load_scene(SCENES / "parallel.toml"))
     path = tmp_path / "target.stl"
@@ -279,8 +279,8 @@ _GOOD_SURFACE = "[geometry]\nkind = 'surface'\nfile = 'm.stl'\ntendon_length = 0
         "ends-header", "ends-negative-area", "ends-no-insertion", "springs-no-cross-section",
         "stiffness-order"])
 def test_bad_personalised_scene_files(tmp_path, capsys, text, files, expected):
-    from muscle_fenics.cli import main
-    from muscle_fenics.describe import make_surface
+    from muscle_fenics.apps.cli import main
+    from muscle_fenics.config.describe import make_surface
 
     g = make_surface(load_scene(SCENES / "parallel.toml"))
     _write_surface(tmp_path / "m.stl", g.vertices, g.triangles)

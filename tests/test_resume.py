@@ -1,6 +1,6 @@
 """Outputs that survive a kill, checkpoints and ``run --resume``, the output-folder policy.
 
-- The time series (muscle_fenics/series.py) round-trip, serially and with each rank writing
+- The time series (muscle_fenics/run/series.py) round-trip, serially and with each rank writing
   its block; an index names only complete steps, so a binary file cut anywhere after them
   (a kill during a write) leaves them readable.
 - A run killed with SIGKILL at a random moment leaves every output readable up to the last
@@ -23,7 +23,7 @@ import pytest
 from conftest import SCENES, cli_command, cli_env
 from mpi4py import MPI
 
-from muscle_fenics.series import SeriesWriter, read_series
+from muscle_fenics.run.series import SeriesWriter, read_series
 
 STEPS = ["solver.t_end=0.4", "solver.dt=0.005", "output.checkpoint_every=9",
          "output.fields_every=4"]
@@ -139,8 +139,8 @@ def test_resume_recomputes_the_tail_to_the_same_forces(cells, comm, tmp_out):
     """Serial and on 2 ranks: a finished run with checkpoints, its tail recomputed from the
     last checkpoint by a freshly built simulation, equals itself to 1e-12 — also on a grid
     above 500 dofs, whose factorisation is reused (a checkpoint makes both runs rebuild it)."""
-    from muscle_fenics.scene import load_scene
-    from muscle_fenics.simulation import build
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import load_scene
 
     # the paper's tendon: with the shipped 1.2 GPa one the 150-hex linearized run sits at its
     # cut-back edge, where two-rank round-off (not bit-reproducible from run to run, even with
@@ -190,7 +190,7 @@ def test_interrupted_runs_resume(tmp_path):
 
 @pytest.mark.skip_in_parallel
 def test_output_folder_policy_and_resume_errors(tmp_path, capsys):
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     out = tmp_path / "out"
     base = ["run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet"]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from muscle_fenics.hill import HillLaw
-from muscle_fenics.segments import segment_forces
+from muscle_fenics.embedded.segments import segment_forces
+from muscle_fenics.physics.hill import HillLaw
 
 
 @pytest.mark.parametrize("dt", [None, 1e-2])

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import SCENES, cli_command, cli_env
 
-from muscle_fenics.series import read_series
+from muscle_fenics.run.series import read_series
 
 
 @pytest.mark.skip_in_parallel

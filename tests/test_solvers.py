@@ -14,8 +14,8 @@ import pytest
 from conftest import SCENES, run_rejected
 from mpi4py import MPI
 
-from muscle_fenics.scene import load_scene
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.scene import load_scene
 
 # Newton to 1e-10 N: on 2 ranks the residual's round-off floor is ≈ 6e-11 N on 300 hexes
 # (measured), so 1e-11 converged only by luck
@@ -68,7 +68,7 @@ def test_petsc_options_give_lus_solution(petsc, tmp_out):
 def test_the_factorisation_by_size(cells):
     """Serial LU: PETSc's own with reverse Cuthill–McKee up to MUMPS_ABOVE dofs, MUMPS above
     (the measured crossover, petsc.py)."""
-    from muscle_fenics.petsc import MUMPS_ABOVE
+    from muscle_fenics.solve.petsc import MUMPS_ABOVE
 
     sim = build(load_scene(SCENES / "pennate.toml", [*NEWTON, f"grid.cells={cells}"]))
     sim.stepper.warm_up()
@@ -145,11 +145,11 @@ def test_a_diverged_krylov_solve_is_reported_with_petscs_reason(tmp_path):
 
 
 def test_petsc_options_survive_a_written_scene():
-    """A registered scene is written back as TOML (muscle_fenics/personalise.py): the
+    """A registered scene is written back as TOML (muscle_fenics/apps/personalise.py): the
     [solver.petsc] table round-trips, and an empty one writes nothing."""
     import tomllib
 
-    from muscle_fenics.scene import dumps_toml, scene_from_dict, scene_to_dict
+    from muscle_fenics.config.scene import dumps_toml, scene_from_dict, scene_to_dict
 
     for sets in (['solver.petsc={ksp_type="cg", ksp_rtol=1e-10}'], []):
         s = load_scene(SCENES / "parallel.toml", sets)

@@ -12,12 +12,12 @@ import ufl
 from analytic import uniaxial
 from conftest import SCENES, raster_for
 
-from muscle_fenics.embedding import Embedding
-from muscle_fenics.grid import TISSUES, Grid
-from muscle_fenics.materials import MUSCLE
-from muscle_fenics.options import Scheme, SolverOptions
-from muscle_fenics.scene import load_scene, scene_from_dict
-from muscle_fenics.simulation import build
+from muscle_fenics.apps.simulation import build
+from muscle_fenics.config.options import Scheme, SolverOptions
+from muscle_fenics.config.scene import load_scene, scene_from_dict
+from muscle_fenics.discretise.grid import TISSUES, Grid
+from muscle_fenics.embedded.embedding import Embedding
+from muscle_fenics.model.materials import MUSCLE
 from muscle_fenics.solve.problem import Physics
 from muscle_fenics.stepping.stepper import Stepper
 
@@ -86,7 +86,7 @@ def test_a_run_that_cannot_recover_fails_cleanly_and_keeps_its_rows(tmp_path):
     iterations and one cut-back per step: the early steps are written; the step that cannot
     converge ends the run with status "failed" and a message, and every row already written
     stays."""
-    from muscle_fenics.cli import main
+    from muscle_fenics.apps.cli import main
 
     scene = tmp_path / "crush.toml"
     scene.write_text("\n".join([

@@ -7,7 +7,7 @@ progress bar, the pacing to the wall clock and a live activation feed.
 - :class:`SeriesOutput`: fields.xdmf and the embedded models' series (fibers.xdmf,
   membrane.xdmf) at the initial state and every ``every`` grid steps and the last;
 - :class:`Checkpoints`: a checkpoint every ``every`` grid steps (not after the last) and when
-  interrupted (muscle_fenics/checkpoint.py);
+  interrupted (muscle_fenics/run/checkpoint.py);
 - :class:`ProgressBar`, :class:`Pacing` (--realtime) and :class:`LiveFeed` (--stream,
   --realtime: the activation consumed before each step, rank 0's broadcast).
 """
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import typing
 
-from muscle_fenics import checkpoint
+from muscle_fenics.run import checkpoint
 from muscle_fenics.run.driver import Observer
 
 
@@ -49,7 +49,7 @@ class ForcesLog(Observer):
 
 
 class SeriesOutput(Observer):
-    """The field series and the embedded models' series (writers of muscle_fenics/output.py)
+    """The field series and the embedded models' series (writers of muscle_fenics/run/output.py)
     at the initial state and every ``every`` grid steps of ``n`` and the last (0: only the
     initial state); ``evaluations()``: the last accepted state's (StepReport.evaluations)."""
 
@@ -118,7 +118,7 @@ class ProgressBar(Observer):
 
 
 class Pacing(Observer):
-    """Steps paced to the wall clock (muscle_fenics/live.py's Pacer)."""
+    """Steps paced to the wall clock (muscle_fenics/signals/live.py's Pacer)."""
 
     def __init__(self, pacer):
         self.pacer = pacer
@@ -132,7 +132,7 @@ class Pacing(Observer):
 
 class LiveFeed(Observer):
     """The activation of the step to t1 from a live feed (t -> a, read on rank 0 and
-    broadcast), set as the loads' live value before the step (muscle_fenics/loads.py)."""
+    broadcast), set as the loads' live value before the step (muscle_fenics/physics/loads.py)."""
 
     def __init__(self, feed, loads, comm):
         self.feed, self.loads, self.comm = feed, loads, comm

@@ -57,7 +57,7 @@ class SolverStats:
 
 @dataclass(frozen=True, slots=True)
 class WireSummary:
-    """The 1D muscle–tendon unit (muscle_fenics/mtu.py)."""
+    """The 1D muscle–tendon unit (muscle_fenics/physics/mtu.py)."""
 
     path_length_m: float
     optimal_fiber_length_m: float
@@ -71,7 +71,8 @@ class WireSummary:
 @dataclass(frozen=True, slots=True)
 class RunSummary:
     """What every run reports; ``parts``: the typed records of what only some runs have, and
-    ``pacing`` the real-time report (muscle_fenics/live.py), ``resumed_at_s`` where a resumed
+    ``pacing`` the real-time report (muscle_fenics/signals/live.py), ``resumed_at_s`` where a
+    resumed
     run started."""
 
     scene: str | None

@@ -44,9 +44,9 @@ import numpy as np
 import ufl
 import ufl.algorithms
 
-from muscle_fenics import petsc as mp
-from muscle_fenics.options import Scheme, SolverOptions
-from muscle_fenics.state import StepState
+from muscle_fenics.config.options import Scheme, SolverOptions
+from muscle_fenics.solve import petsc as mp
+from muscle_fenics.solve.state import StepState
 
 
 class ResidualTerm(typing.Protocol):

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from muscle_fenics import petsc as mp
-from muscle_fenics.options import Scheme, SolverOptions
+from muscle_fenics.config.options import Scheme, SolverOptions
+from muscle_fenics.solve import petsc as mp
 from muscle_fenics.solve.newton import NewtonSolver
 from muscle_fenics.solve.problem import Physics, Problem, ReportingTerm
 from muscle_fenics.stepping.continuation import Continuation
@@ -100,7 +100,7 @@ class Stepper:
     # -------------------------------------------------------------- checkpoint arrays
     def snapshot(self) -> dict[str, np.ndarray]:
         """The state the next step needs, as local arrays (ghosts included; for a checkpoint,
-        muscle_fenics/checkpoint.py): u, u_n, v_n, the accepted internal force, the
+        muscle_fenics/run/checkpoint.py): u, u_n, v_n, the accepted internal force, the
         continuation's last loads, fraction and secant, the iteration totals."""
         empty = np.zeros(0)
         # the next step rebuilds a reused factorisation, here and in a run resumed from this

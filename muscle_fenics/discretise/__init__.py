@@ -1,0 +1,2 @@
+"""The discretisations: the rasterised lattice, the conforming reference, the one factory, the
+memory budget."""

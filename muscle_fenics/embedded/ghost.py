@@ -1,0 +1,116 @@
+"""Ghost penalty on the faces of cut hexes: the rasterised grid's weakly held nodes.
+
+A lattice node whose hexes hold material only in their far corners (the lattice corners
+beside a round belly, the rim of a thin tendon) is held by a stiffness that vanishes with
+that material: measured on the 88-hex pennate muscle, 0.01 N/m against 3·10⁷ N/m for the
+stiffest modes. Newton's step moves such nodes by tens of millimetres (the residual there is
+small, but not its ratio to that stiffness), the material in those corners is torn, and the
+line search crawls (20–25 iterations per step, most steps cut back). Dropping the slivers or
+a fictitious stiffness in the empty parts (the finite cell method's α, up to 1e-2) did not
+help. Burman's ghost penalty does (Burman 2010, "Ghost penalty", C. R. Acad. Sci. Paris
+348): it ties the gradient of the displacement across the faces of cut cells,
+
+    Π_g = ½ Σ_F ∫_F γ w_F |[∇u]|² dS,   γ = ``grid.ghost_penalty`` · μ0 · h,
+    w_F = max(0, 1 − min(φ⁺, φ⁻) / φ_full)  (φ: the material fraction of the hexes on either
+    side, φ_full = ``grid.ghost_band``, 0.5 by default),
+
+so that a weakly held node follows its neighbours. w_F vanishes between hexes at least half
+full; [∇u] vanishes for every affine field (rigid motions, homogeneous strains), so the term
+leaves them exact. It is quadratic in u: its matrix G is assembled once, the residual is G u.
+Measured on the 88-hex pennate muscle (verification protocol): 4 Newton iterations per 5 ms
+step and no cut-back (γ/(μ0 h) = 0.3, φ_full = 0.5; 3.5 with 1 and w_F = 1 − min φ), against
+11 and half the steps cut back without; the parallel muscle's peak force moves by ≤ 0.7 % on
+20 and 88 hexes and by −1.1 % on 46 (1 and w_F = 1 − min φ: −0.9 %, −0.7 %, −3.3 %).
+"""
+
+from __future__ import annotations
+
+import dolfinx
+import dolfinx.fem.petsc
+import numpy as np
+import ufl
+
+from muscle_fenics.solve import petsc as mp
+from muscle_fenics.solve.state import StepState
+
+GHOST_PENALTY = 0.3
+"""γ / (μ0 h): the default of ``grid.ghost_penalty``."""
+FULL = 0.5
+"""Faces between hexes at least this full carry no penalty (w_F = max(0, 1 − min φ / FULL))."""
+
+
+class GhostPenalty:
+    """The ghost penalty as a stepper vector term with a constant tangent G."""
+
+    name = "ghost_penalty"
+
+    def __init__(self, V, fraction, shear_modulus: float, spacing: float,
+                 scale: float = GHOST_PENALTY, full: float = FULL):
+        """``fraction``: the DG0 material fraction of the cells; ``full``: φ_full."""
+        du, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+        w = ufl.max_value(0.0, 1.0 - ufl.min_value(fraction("+"), fraction("-")) / full)
+        gamma = scale * shear_modulus * spacing
+        form = dolfinx.fem.form(gamma * w * ufl.inner(ufl.jump(ufl.grad(du)),
+                                                      ufl.jump(ufl.grad(v))) * ufl.dS,
+                                jit_params=mp.JIT_PARAMS)
+        self.G = dolfinx.fem.petsc.assemble_matrix(form)
+        self.G.assemble()
+        self.V = V
+        self._x = self.G.createVecRight()
+        self._y = self.G.createVecLeft()
+        self._mask = None
+        self._n_owned = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
+        self._blocks = self._node_pairs()
+
+    def _node_pairs(self):
+        """(row, column) global node indices of G's nonzero 3×3 blocks; keeps G as block CSR
+        (``setValuesBlockedIJV`` takes each block's 9 values row-major, see petsc.py)."""
+        ai, aj, av = self.G.getValuesCSR()
+        r0 = self.G.getOwnershipRange()[0]
+        rows = np.repeat(np.arange(len(ai) - 1), np.diff(ai)) + r0
+        key = (rows // 3) * (self.G.getSize()[1] // 3) + aj // 3
+        blocks, inverse = np.unique(key, return_inverse=True)
+        values = np.zeros((len(blocks), 9))
+        np.add.at(values, (inverse, 3 * (rows % 3) + aj % 3), av)
+        n_col = self.G.getSize()[1] // 3
+        brow, bcol = blocks // n_col, blocks % n_col
+        row_ids, counts = np.unique(brow, return_counts=True)
+        self._ijv = (np.concatenate([[0], np.cumsum(counts)]).astype(np.int32),
+                     bcol.astype(np.int32), values, row_ids.astype(np.int32))
+        return brow, bcol
+
+    def node_pairs(self):
+        return self._blocks
+
+    def set_dirichlet_mask(self, constrained_global) -> None:
+        """Rows and columns of Dirichlet dofs are zeroed (the stepper puts 1 on their
+        diagonal), as for the assembled forms."""
+        r0, r1 = self.G.getOwnershipRange()
+        dofs = np.arange(r0, r1)
+        nodes = dofs // 3
+        mask = constrained_global(nodes)[np.arange(len(dofs)), dofs % 3]
+        if np.any(mask):
+            self._mask = np.flatnonzero(mask).astype(np.int32) + r0
+            self.G.zeroRowsColumns(self._mask, diag=0.0)
+            self._blocks = self._node_pairs()
+
+    def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
+        """b += G u on the owned entries."""
+        n = self._n_owned
+        self._x.array[:] = state.u[:n]
+        self.G.mult(self._x, self._y)
+        b_local[:n] += self._y.array
+
+    def add_jacobian(self, A, state: StepState) -> None:
+        indptr, indices, values, rowmap = self._ijv
+        A.setValuesBlockedIJV(indptr, indices, values.reshape(-1), addv=mp.ADD, rowmap=rowmap)
+
+
+def on_discretisation(disc, shear_modulus: float, scale: float, full: float = FULL
+                      ) -> GhostPenalty:
+    """The ghost penalty of a discretisation's cut cells, their material fraction the sum of
+    the tissues' cell fractions."""
+    fraction = dolfinx.fem.Function(disc.cells.DG0)
+    fraction.x.array[:] = sum(f.x.array for f in disc.cells.phi_cell.values())
+    return GhostPenalty(disc.V, fraction, shear_modulus, disc.spacing, scale, full)
+

@@ -1,0 +1,2 @@
+"""What a scene describes, independent of any mesh: the muscle, its tendon, laws, fiber
+architectures, surfaces."""

@@ -1,0 +1,1 @@
+"""Activation signals: sources, EMG processing, live feeds, OpenSim files."""
