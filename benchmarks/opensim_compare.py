@@ -117,7 +117,7 @@ def opensim_side(job: dict) -> dict:
 @dataclass(frozen=True)
 class TabulatedLaw:
     """OpenSim's Millard curves as a Hill law for the wire (the interface of
-    :class:`muscle_fenics.physics.hill.HillLaw` that :mod:`muscle_fenics.physics.mtu` uses): F = F0
+    :class:`muscle_fenics.laws.hill.HillLaw` that :mod:`muscle_fenics.laws.mtu` uses): F = F0
     (a fl(λ)
     fv(λ̇ / Vmax) + fp(λ)), Vmax constant; derivatives by central differences of the
     interpolants."""
@@ -144,7 +144,7 @@ class TabulatedLaw:
 def millard_curves_unit(unit, curves: dict):
     """``unit`` with OpenSim's Millard curves: the tabulated Hill law and the normalised
     tendon curve F = F0 f_T(l_t / l_ts)."""
-    from muscle_fenics.physics.mtu import MuscleTendonUnit
+    from muscle_fenics.laws.mtu import MuscleTendonUnit
 
     @dataclass(frozen=True)
     class CurveTendonUnit(MuscleTendonUnit):
@@ -163,7 +163,7 @@ def millard_curves_unit(unit, curves: dict):
 def compare(arch: str) -> dict:
     from muscle_fenics.config.describe import plan
     from muscle_fenics.config.scene import load_scene
-    from muscle_fenics.physics.mtu import integrate
+    from muscle_fenics.laws.mtu import integrate
 
     p = plan(load_scene(ROOT / "demos" / "scenes" / f"{arch}.toml",
                         ["model.kind=wire", f"wire.fiber_damping={DAMPING}"]))

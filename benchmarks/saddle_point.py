@@ -44,8 +44,8 @@ from petsc4py import PETSc
 
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
+from muscle_fenics.core import petsc as mp
 from muscle_fenics.physics.matrix import TISSUES
-from muscle_fenics.solve import petsc as mp
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "demos" / "scenes" / "parallel.toml"

@@ -25,7 +25,7 @@ from analytic import uniaxial
 from boxes import box_scene as box
 from boxes import solve
 
-from muscle_fenics.model.materials import MUSCLE, TENDON
+from muscle_fenics.laws.materials import MUSCLE, TENDON
 
 
 def reaction(scene):

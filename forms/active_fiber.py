@@ -1,4 +1,4 @@
-"""The Hill fiber law of muscle_fenics/physics/hill.py in UFL, for fibers as a continuum (the
+"""The Hill fiber law of muscle_fenics/laws/hill.py in UFL, for fibers as a continuum (the
 reference).
 
 With a unit reference fiber direction a0, fiber stretch λ = |F a0|, current direction
@@ -33,8 +33,8 @@ def fiber_rate(F, F_n, a0, dt):
 
 
 def hill_tension(law, a, lam, rate, fmax):
-    """T(λ, λ̇) of :class:`muscle_fenics.physics.hill.HillLaw` ``law`` as a UFL expression."""
-    from muscle_fenics.physics.hill import POLE_FRACTION, ForceLength, ForceVelocity
+    """T(λ, λ̇) of :class:`muscle_fenics.laws.hill.HillLaw` ``law`` as a UFL expression."""
+    from muscle_fenics.laws.hill import POLE_FRACTION, ForceLength, ForceVelocity
 
     if law.force_length == ForceLength.GAUSSIAN:
         fl = ufl.exp(-((lam - 1.0) ** 2) / law.fl_width ** 2)

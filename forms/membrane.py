@@ -14,7 +14,7 @@ and the stored energy per unit reference area, with μ = E_T / (2 (1 + ν)),
 
 plus, when the longitudinal modulus E_L exceeds E_T, κ/4 (I4 − 1)² for I4 > 1 with
 κ = (E_L − E_T)/2, I4 = a·C a and a the unit projection of ``axis`` onto the surface: the
-continuum statement of muscle_fenics/physics/membrane.py (which evaluates the same laws per flat
+continuum statement of muscle_fenics/laws/membrane.py (which evaluates the same laws per flat
 triangle): ∫_Γ w ds over mesh faces and the same faces as embedded triangles store the same
 energy for an affine deformation, and converge to each other under refinement otherwise
 (tested).
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import ufl
 
-from muscle_fenics.physics.membrane import MembraneForm
+from muscle_fenics.laws.membrane import MembraneForm
 
 
 def membrane_energy_density(F, N, youngs_modulus, poisson_ratio, thickness,

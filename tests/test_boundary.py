@@ -108,8 +108,8 @@ def test_prescribed_insertion_displacement_does_the_work_the_matrix_stores(model
     8 load steps), equals the stored energy (the matrix's, plus on the lattice the anchor
     springs', below 1 % of it; the ghost penalty, which stores energy of its own, is off), on
     the lattice (anchors) and on the reference (Dirichlet nodes)."""
+    from muscle_fenics.core.petsc import SplitForm
     from muscle_fenics.physics.matrix import Matrix
-    from muscle_fenics.solve.petsc import SplitForm
 
     d = np.array([0.004, 0.002, 0.0])
     scene = scene_from_dict({

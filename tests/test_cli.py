@@ -13,7 +13,7 @@ from analytic import uniaxial
 from conftest import SCENES, cli_command, cli_env
 
 from muscle_fenics.apps.cli import main
-from muscle_fenics.model.materials import MUSCLE
+from muscle_fenics.laws.materials import MUSCLE
 
 SUMMARY_KEYS = {
     "n_cells", "n_dofs", "n_steps", "wall_s", "steps_per_s", "newton_iterations",

@@ -9,9 +9,9 @@ from conftest import raster_for
 
 from muscle_fenics.config.describe import make_surface
 from muscle_fenics.config.scene import scene_from_dict
+from muscle_fenics.core.petsc import ADD, REVERSE
 from muscle_fenics.discretise.grid import Grid
 from muscle_fenics.embedded.embedding import Embedding, EmbeddingError, q1_shape
-from muscle_fenics.solve.petsc import ADD, REVERSE
 
 
 @pytest.fixture(scope="module")

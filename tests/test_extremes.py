@@ -14,7 +14,7 @@ from conftest import SCENES
 
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
-from muscle_fenics.solve.state import StepState
+from muscle_fenics.core.state import StepState
 
 RAMP_1 = "activation.ramp={t0=0.0, t1=0.05, a0=0.0, a1=1.0}"
 # a = 1, then 1000 N along x on the belly's centre within 5 ms: the origin half lengthens fast
@@ -233,7 +233,7 @@ def test_long_damped_run_keeps_its_energy_bounded(scheme):
     first-step value, settle, and the run must end at the quasi-static equilibrium. The energy
     is assembled as a SplitForm: one form mixing quadrature degrees is miscompiled by FFCx 0.5
     (measured here: 1.85 J instead of 0.155 J; docs/findings.md)."""
-    from muscle_fenics.solve.petsc import SplitForm
+    from muscle_fenics.core.petsc import SplitForm
 
     overrides = ["output.fields_every=0", "activation.constant=0.5", "solver.dt=0.001",
                  "solver.t_end=10.0", "solver.rayleigh_mass=20.0", f"solver.scheme={scheme}"]

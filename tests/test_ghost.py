@@ -11,8 +11,8 @@ from conftest import SCENES
 
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
+from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.ghost import GhostPenalty
-from muscle_fenics.solve.state import StepState
 
 
 def _penalty(sim, fraction_values=None):

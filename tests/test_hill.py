@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from muscle_fenics.physics.hill import POLE_FRACTION, ForceLength, ForceVelocity, HillLaw
+from muscle_fenics.laws.hill import POLE_FRACTION, ForceLength, ForceVelocity, HillLaw
 
 
 def test_paper_formulas():

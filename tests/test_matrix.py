@@ -14,7 +14,7 @@ from analytic import uniaxial
 from boxes import box_scene, solve
 
 from muscle_fenics.forms.mooney_rivlin import deviatoric_energy, volumetric_energy
-from muscle_fenics.model.materials import MUSCLE, TENDON
+from muscle_fenics.laws.materials import MUSCLE, TENDON
 
 LAWS = {"muscle": MUSCLE, "tendon": TENDON}
 
@@ -87,8 +87,8 @@ def test_energy_sampling_softens_the_bending_of_coarse_hexes(comm):
     rule plus the mean rotation)."""
     import dataclasses
 
+    from muscle_fenics.core.petsc import SplitForm
     from muscle_fenics.physics.matrix import MaterialQuadrature, Matrix
-    from muscle_fenics.solve.petsc import SplitForm
 
     mesh = dolfinx.mesh.create_unit_cube(comm, 1, 1, 1, dolfinx.mesh.CellType.hexahedron)
     V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", 1))
@@ -142,8 +142,8 @@ def test_closed_form_stress_equals_the_energy_derivative(comm, sampling):
 
     from muscle_fenics.apps.simulation import build
     from muscle_fenics.config.scene import scene_from_dict
+    from muscle_fenics.core.petsc import ADD, REVERSE
     from muscle_fenics.physics.matrix import Matrix
-    from muscle_fenics.solve.petsc import ADD, REVERSE
 
     path = SCENES / "muscle.toml"
     sim = build(scene_from_dict(tomllib.loads(path.read_text()), path), comm)
@@ -181,6 +181,6 @@ def test_closed_form_stress_equals_the_energy_derivative(comm, sampling):
 
 
 def _split(form):
-    from muscle_fenics.solve.petsc import SplitForm
+    from muscle_fenics.core.petsc import SplitForm
 
     return SplitForm(form).parts

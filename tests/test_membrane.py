@@ -12,17 +12,17 @@ import ufl
 from mpi4py import MPI
 from scipy.spatial.transform import Rotation
 
+from muscle_fenics.core.petsc import ADD, REVERSE
+from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.aponeurosis import Membrane
 from muscle_fenics.forms.membrane import membrane_energy_density
-from muscle_fenics.physics.membrane import (
+from muscle_fenics.laws.membrane import (
     MembraneForm,
     MembraneLaw,
     TriangleMesh,
     membrane_forces,
     reference_geometry,
 )
-from muscle_fenics.solve.petsc import ADD, REVERSE
-from muscle_fenics.solve.state import StepState
 
 LAW = MembraneLaw(youngs_modulus=2e6, poisson_ratio=0.35, thickness=1e-3)
 LAWS = {

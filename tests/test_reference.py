@@ -18,9 +18,9 @@ from mpi4py import MPI
 from muscle_fenics.config.describe import plan
 from muscle_fenics.config.scene import load_scene
 from muscle_fenics.forms.active_fiber import hill_tension
+from muscle_fenics.laws.hill import ForceLength, ForceVelocity, HillLaw
+from muscle_fenics.laws.materials import MUSCLE, TENDON
 from muscle_fenics.model import architecture as arch
-from muscle_fenics.model.materials import MUSCLE, TENDON
-from muscle_fenics.physics.hill import ForceLength, ForceVelocity, HillLaw
 
 LAWS = [HillLaw(), HillLaw(force_velocity=ForceVelocity.PAPER), HillLaw(passive=True),
         HillLaw(force_length=ForceLength.NONE, force_velocity=ForceVelocity.NONE)]

@@ -64,7 +64,7 @@ def test_attraction_tangent_matches_central_differences():
 
     from muscle_fenics.apps.registration import regulariser_laws
     from muscle_fenics.config.describe import plan
-    from muscle_fenics.config.options import ModelKind, Scheme, SolverOptions
+    from muscle_fenics.core.options import ModelKind, Scheme, SolverOptions
     from muscle_fenics.discretise.discretisation import discretise
     from muscle_fenics.embedded.attraction import Attraction
     from muscle_fenics.physics.matrix import Matrix

@@ -8,9 +8,9 @@ import pytest
 from conftest import SCENES, cli_command, cli_env
 
 from muscle_fenics.apps.cli import main
-from muscle_fenics.config.options import Scheme
 from muscle_fenics.config.scene import SceneError, load_scene, scene_from_dict
-from muscle_fenics.model.materials import MUSCLE, N_PER_CM2
+from muscle_fenics.core.options import Scheme
+from muscle_fenics.laws.materials import MUSCLE, N_PER_CM2
 
 BOX = """
 [geometry]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from muscle_fenics.embedded.segments import segment_forces
-from muscle_fenics.physics.hill import HillLaw
+from muscle_fenics.laws.hill import HillLaw
 
 
 @pytest.mark.parametrize("dt", [None, 1e-2])

@@ -68,7 +68,7 @@ def test_petsc_options_give_lus_solution(petsc, tmp_out):
 def test_the_factorisation_by_size(cells):
     """Serial LU: PETSc's own with reverse Cuthill–McKee up to MUMPS_ABOVE dofs, MUMPS above
     (the measured crossover, petsc.py)."""
-    from muscle_fenics.solve.petsc import MUMPS_ABOVE
+    from muscle_fenics.core.petsc import MUMPS_ABOVE
 
     sim = build(load_scene(SCENES / "pennate.toml", [*NEWTON, f"grid.cells={cells}"]))
     sim.stepper.warm_up()

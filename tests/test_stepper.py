@@ -13,11 +13,11 @@ from analytic import uniaxial
 from conftest import SCENES, raster_for
 
 from muscle_fenics.apps.simulation import build
-from muscle_fenics.config.options import Scheme, SolverOptions
 from muscle_fenics.config.scene import load_scene, scene_from_dict
+from muscle_fenics.core.options import Scheme, SolverOptions
 from muscle_fenics.discretise.grid import TISSUES, Grid
 from muscle_fenics.embedded.embedding import Embedding
-from muscle_fenics.model.materials import MUSCLE
+from muscle_fenics.laws.materials import MUSCLE
 from muscle_fenics.solve.problem import Physics
 from muscle_fenics.stepping.stepper import Stepper
 

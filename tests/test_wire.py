@@ -1,4 +1,4 @@
-"""The 1D equilibrium muscle–tendon unit (muscle_fenics/physics/mtu.py) against closed forms, its
+"""The 1D equilibrium muscle–tendon unit (muscle_fenics/laws/mtu.py) against closed forms, its
 equilibrium at every step, its step-size convergence; the tendon derived from the strain at F0
 (muscle_fenics/model/tendon.py)."""
 
@@ -11,9 +11,9 @@ from scipy.optimize import brentq
 
 from muscle_fenics.config.describe import plan
 from muscle_fenics.config.scene import SceneError, load_scene
+from muscle_fenics.laws.hill import ForceLength, HillLaw
+from muscle_fenics.laws.mtu import MuscleTendonUnit, integrate
 from muscle_fenics.model.tendon import matrix_youngs_modulus, spring_cross_section
-from muscle_fenics.physics.hill import ForceLength, HillLaw
-from muscle_fenics.physics.mtu import MuscleTendonUnit, integrate
 
 F0 = 800.0
 

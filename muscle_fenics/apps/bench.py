@@ -129,13 +129,13 @@ def held_state(sim) -> dict:
     import ufl
     from mpi4py import MPI
 
+    from muscle_fenics.core.petsc import SplitForm
     from muscle_fenics.physics.matrix import Matrix
-    from muscle_fenics.solve.petsc import SplitForm
 
     comm = sim.comm
     u = sim.u
 
-    def total(form):  # one compiled form per quadrature degree (muscle_fenics/solve/petsc.py)
+    def total(form):  # one compiled form per quadrature degree (muscle_fenics/core/petsc.py)
         return comm.allreduce(SplitForm(form).assemble_scalar(), op=MPI.SUM)
 
     matrix = Matrix(sim.disc.quadrature, sim.muscle.laws)

@@ -224,8 +224,8 @@ def _prepare(args):
     """The scene read and checked, the output folder and the memory budget checked; check,
     register and the wire model done here (None); for a run, (simulation, live feed)."""
     from muscle_fenics.config.describe import plan
-    from muscle_fenics.config.options import ModelKind
     from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.core.options import ModelKind
 
     scene = load_scene(args.scene, args.overrides)
     if args.command in ("run", "register"):  # after the scene: a bad one leaves no folder

@@ -36,9 +36,9 @@ from muscle_fenics.apps.registration import (
     write_report,
 )
 from muscle_fenics.config import describe
-from muscle_fenics.config.options import ModelKind
 from muscle_fenics.config.scene import Scene, SceneError, dumps_toml, scene_to_dict
 from muscle_fenics.config.sections import GeometryKind
+from muscle_fenics.core.options import ModelKind
 from muscle_fenics.discretise.discretisation import DiscretisationError, discretise
 from muscle_fenics.embedded.embedding import Embedding, EmbeddingError
 from muscle_fenics.meshes.cylinder import generalized_cylinder

@@ -45,10 +45,10 @@ import dolfinx
 import numpy as np
 import ufl
 
-from muscle_fenics.config.options import Prealign, RegistrationOptions, Scheme, SolverOptions
+from muscle_fenics.core.options import Prealign, RegistrationOptions, Scheme, SolverOptions
 from muscle_fenics.embedded.attraction import Attraction
+from muscle_fenics.laws.materials import MatrixLaw
 from muscle_fenics.model.closest import TriangleSearch
-from muscle_fenics.model.materials import MatrixLaw
 from muscle_fenics.model.surface import Surface, vertex_areas
 from muscle_fenics.physics.matrix import TISSUES, Matrix
 from muscle_fenics.solve.problem import Physics

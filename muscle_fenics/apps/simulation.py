@@ -25,8 +25,9 @@ from mpi4py import MPI
 
 from muscle_fenics.config.describe import Plan
 from muscle_fenics.config.describe import plan as describe_plan
-from muscle_fenics.config.options import Scheme
 from muscle_fenics.config.scene import Scene, SceneError
+from muscle_fenics.core import petsc as mp
+from muscle_fenics.core.options import Scheme
 from muscle_fenics.discretise.discretisation import Discretisation, DiscretisationError, discretise
 from muscle_fenics.embedded import ghost
 from muscle_fenics.embedded.aponeurosis import Membrane, SheetEmbeddingError
@@ -50,7 +51,6 @@ from muscle_fenics.run.observers import (
 from muscle_fenics.run.output import EmbeddedWriter, FieldsWriter, ForcesWriter, write_summary
 from muscle_fenics.run.summary import FiberSummary, GridSetup, RunSummary, SolverStats
 from muscle_fenics.run.timegrid import time_grid
-from muscle_fenics.solve import petsc as mp
 from muscle_fenics.solve.problem import MassLumping, Physics
 from muscle_fenics.stepping.stepper import Stepper
 

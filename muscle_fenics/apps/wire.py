@@ -1,6 +1,6 @@
 """The 1D wire: the scene's muscle as an equilibrium Hill muscle–tendon unit (no FEM).
 
-The unit (muscle_fenics/physics/mtu.py) has the volumetric model's Hill law and F0, the fibers' mean
+The unit (muscle_fenics/laws/mtu.py) has the volumetric model's Hill law and F0, the fibers' mean
 length and pennation at rest, the tip-to-tip path of the held ends and, by default, the
 scene's own tendon (``wire.tendon = "scene"``: the springs and the tendon matrix, the
 stiffness of muscle_fenics/model/tendon.py); ``wire.tendon = "rigid"`` gives the classical
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from muscle_fenics.config.describe import Plan
-from muscle_fenics.physics.mtu import integrate
+from muscle_fenics.laws.mtu import integrate
 from muscle_fenics.run.output import ForcesWriter, write_summary
 from muscle_fenics.run.summary import FiberSummary, RunSummary, WireSummary
 from muscle_fenics.run.timegrid import time_grid

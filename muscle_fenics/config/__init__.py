@@ -1,1 +1,2 @@
-"""The scene and the options: settings fields, the schema's sections, the scene reader, the plan."""
+"""The scene: the schema's sections, the scene reader with its cross-key checks, and the plan
+(the scene translated once into the typed objects below it)."""

@@ -1,5 +1,5 @@
 """The scene translated, once, into typed objects: the :class:`~muscle_fenics.model.muscle.Muscle`
-and the numerical choices (:mod:`muscle_fenics.config.options`) of a :class:`Plan`.
+and the numerical choices (:mod:`muscle_fenics.core.options`) of a :class:`Plan`.
 
 This is the only module below the CLI that reads the scene schema; everything after it (the
 discretisation factory, the physics, the stepper, the outputs) reads the plan. Scene values
@@ -17,15 +17,18 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.config.options import (
+from muscle_fenics.config.scene import MAX_SEGMENTS, Scene, SceneError
+from muscle_fenics.config.sections import GeometryKind, Tissue
+from muscle_fenics.core.options import (
     GridOptions,
     ModelKind,
     ReferenceOptions,
     RegistrationOptions,
     SolverOptions,
 )
-from muscle_fenics.config.scene import MAX_SEGMENTS, Scene, SceneError
-from muscle_fenics.config.sections import GeometryKind, Tissue
+from muscle_fenics.laws.hill import HillLaw
+from muscle_fenics.laws.membrane import MembraneLaw, TriangleMesh, merge
+from muscle_fenics.laws.mtu import MuscleTendonUnit, WireTendon
 from muscle_fenics.model import architecture as arch
 from muscle_fenics.model.muscle import (
     AreaLoad,
@@ -53,9 +56,6 @@ from muscle_fenics.model.surface import (
     read_mesh_file,
 )
 from muscle_fenics.model.tendon import Tendon, matrix_youngs_modulus, spring_cross_section
-from muscle_fenics.physics.hill import HillLaw
-from muscle_fenics.physics.membrane import MembraneLaw, TriangleMesh, merge
-from muscle_fenics.physics.mtu import MuscleTendonUnit, WireTendon
 from muscle_fenics.signals import activation as act
 from muscle_fenics.signals import emg
 from muscle_fenics.signals.opensim import StorageError
@@ -320,7 +320,7 @@ def membrane_sheet(scene: Scene, morph: arch.Morph | None) -> TriangleMesh:
 def membrane_model(scene: Scene, morph) -> MembraneModel:
     m = scene.membrane
     sheet = membrane_sheet(scene, morph)
-    from muscle_fenics.physics.membrane import reference_geometry
+    from muscle_fenics.laws.membrane import reference_geometry
 
     try:
         reference_geometry(sheet.points, sheet.triangles)
@@ -467,7 +467,7 @@ def solver_options(scene: Scene) -> SolverOptions:
     options = SolverOptions(**{f.name: getattr(solver, f.name)
                                for f in dataclasses.fields(SolverOptions)})
     if solver.petsc:
-        from muscle_fenics.solve.petsc import check_petsc_options, petsc_option_problem
+        from muscle_fenics.core.petsc import check_petsc_options, petsc_option_problem
 
         for key, value in solver.petsc:
             why = petsc_option_problem(key, value)
@@ -501,7 +501,7 @@ def rest_fiber_geometry(fibers: arch.FiberSet) -> tuple[float, float]:
 
 
 def wire_unit(scene: Scene, muscle: Muscle) -> MuscleTendonUnit:
-    """The scene's muscle as a 1D equilibrium muscle–tendon unit (muscle_fenics/physics/mtu.py): its
+    """The scene's muscle as a 1D equilibrium muscle–tendon unit (muscle_fenics/laws/mtu.py): its
     fibers' F0, law, mean length and pennation at rest, the tip-to-tip path, and the scene's
     own tendon (springs and matrix) or a rigid one."""
     fm = muscle.fibers

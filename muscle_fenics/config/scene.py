@@ -2,7 +2,7 @@
 
 A scene is read with :mod:`tomllib`, checked against the schema below and frozen into a
 :class:`Scene`. Every value is in SI units (m, N, Pa, s, kg/m³): material constants are given
-in Pa (the paper's N/cm² are converted once, in :mod:`muscle_fenics.model.materials`, for the
+in Pa (the paper's N/cm² are converted once, in :mod:`muscle_fenics.laws.materials`, for the
 defaults). Any violation raises :class:`SceneError`, whose message names the key path and the
 offending value, e.g. ``solver.dt = -0.001: must be > 0``.
 
@@ -24,7 +24,6 @@ import typing
 from dataclasses import dataclass
 from pathlib import Path
 
-from muscle_fenics.config.options import ModelKind
 from muscle_fenics.config.sections import (
     ActivationSection,
     BoundarySection,
@@ -43,7 +42,8 @@ from muscle_fenics.config.sections import (
     TendonSpringsSection,
     WireSection,
 )
-from muscle_fenics.config.settings import OptionsTable, SettingError, setting
+from muscle_fenics.core.options import ModelKind
+from muscle_fenics.core.settings import OptionsTable, SettingError, setting
 from muscle_fenics.model.muscle import BoundaryKind, LoadKind
 
 

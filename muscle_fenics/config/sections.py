@@ -1,7 +1,7 @@
 """The scene schema's sections: each dataclass one ``[section]`` of a scene file, each field
-one key with its default, documentation and check (muscle_fenics/config/settings.py). The numerical
+one key with its default, documentation and check (muscle_fenics/core/settings.py). The numerical
 sections ``[grid]``, ``[reference]``, ``[solver]`` and ``[registration]`` are the option
-classes of muscle_fenics/config/options.py (``[solver]`` and ``[registration]`` with the run's time
+classes of muscle_fenics/core/options.py (``[solver]`` and ``[registration]`` with the run's time
 grid and the target file added); :class:`muscle_fenics.config.scene.Scene` composes them all.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from muscle_fenics.config.options import (
+from muscle_fenics.core.options import (
     GridOptions,
     ModelKind,
     ReferenceOptions,
@@ -18,7 +18,7 @@ from muscle_fenics.config.options import (
     SolverOptions,
     cells_check,
 )
-from muscle_fenics.config.settings import (
+from muscle_fenics.core.settings import (
     all_positive,
     between,
     non_negative,
@@ -26,12 +26,12 @@ from muscle_fenics.config.settings import (
     setting,
     unit_interval,
 )
+from muscle_fenics.laws.hill import ForceLength, ForceVelocity
+from muscle_fenics.laws.materials import MUSCLE, TENDON, MatrixLaw
+from muscle_fenics.laws.membrane import MembraneForm
+from muscle_fenics.laws.mtu import WireTendon
 from muscle_fenics.model.architecture import Architecture
-from muscle_fenics.model.materials import MUSCLE, TENDON, MatrixLaw
 from muscle_fenics.model.muscle import BoundaryKind, LoadKind
-from muscle_fenics.physics.hill import ForceLength, ForceVelocity
-from muscle_fenics.physics.membrane import MembraneForm
-from muscle_fenics.physics.mtu import WireTendon
 from muscle_fenics.signals.emg import Dynamics
 
 
@@ -86,12 +86,12 @@ class GeometrySection:
 
 
 GridSection = GridOptions
-"""``[grid]`` (muscle_fenics/config/options.py)."""
+"""``[grid]`` (muscle_fenics/core/options.py)."""
 
 
 @dataclass(frozen=True, slots=True)
 class LawSection:
-    """One matrix law, in Pa (see :class:`muscle_fenics.model.materials.MatrixLaw`)."""
+    """One matrix law, in Pa (see :class:`muscle_fenics.laws.materials.MatrixLaw`)."""
 
     C10: float = setting(0.0, "Pa (default: the paper's N/cm² value × 1e4)")
     C01: float = setting(0.0, "Pa")
@@ -171,7 +171,7 @@ class ModelSection:
 @dataclass(frozen=True, slots=True)
 class WireSection:
     """The 1D equilibrium muscle–tendon unit (``model.kind = "wire"``,
-    muscle_fenics/physics/mtu.py)."""
+    muscle_fenics/laws/mtu.py)."""
 
     tendon: WireTendon = setting(
         WireTendon.SCENE, "scene (linear, the scene's tendon stiffness: springs and matrix) | "
@@ -182,7 +182,7 @@ class WireSection:
 
 
 ReferenceSection = ReferenceOptions
-"""``[reference]`` (muscle_fenics/config/options.py)."""
+"""``[reference]`` (muscle_fenics/core/options.py)."""
 
 
 def _fiber_count(v):
@@ -321,7 +321,7 @@ class ActivationSection:
 
 @dataclass(frozen=True, slots=True)
 class SolverSection(SolverOptions):
-    """``[solver]``: the run's time grid and the step's solve (muscle_fenics/config/options.py)."""
+    """``[solver]``: the run's time grid and the step's solve (muscle_fenics/core/options.py)."""
 
     dt: float = setting(1e-3, "time step, s", positive)
     t_end: float = setting(0.1, "end time, s", positive)
@@ -340,7 +340,7 @@ class OutputSection:
 @dataclass(frozen=True, slots=True)
 class RegistrationSection(RegistrationOptions):
     """``muscle-fenics register``: the generic model deformed onto a target surface
-    (muscle_fenics/config/options.py), and the target."""
+    (muscle_fenics/core/options.py), and the target."""
 
     target: str | None = setting(None, "closed target surface (meshio: STL, OBJ, PLY, VTK, "
                                  "VTU)")

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from muscle_fenics.config.options import ModelKind
+from muscle_fenics.core.options import ModelKind
 
 BASE_BYTES = 250e6
 LU_COEFFICIENT = {ModelKind.EMBEDDED: 1200.0, ModelKind.REFERENCE: 420.0}

@@ -21,13 +21,13 @@ from dataclasses import dataclass
 import dolfinx
 import numpy as np
 
-from muscle_fenics.config.options import GridOptions, ModelKind, ReferenceMesh, ReferenceOptions
+from muscle_fenics.core.options import GridOptions, ModelKind, ReferenceMesh, ReferenceOptions
 from muscle_fenics.discretise.grid import Grid, rasterise, rule_degree
+from muscle_fenics.laws.membrane import TriangleMesh, merge
 from muscle_fenics.model import architecture as arch
 from muscle_fenics.model.muscle import MembraneModel, Muscle
 from muscle_fenics.physics.boundary import EndHolding
 from muscle_fenics.physics.matrix import MaterialQuadrature
-from muscle_fenics.physics.membrane import TriangleMesh, merge
 
 
 class DiscretisationError(ValueError):

@@ -337,7 +337,7 @@ class Grid:
         dx = ufl.dx(domain=self.mesh, metadata={"quadrature_degree": rule_degree(m)})
         phi = self.phi[m]
         f = sum(phi[t] for t in TISSUES) if tissue is None else phi[tissue]
-        from muscle_fenics.solve.petsc import JIT_PARAMS
+        from muscle_fenics.core.petsc import JIT_PARAMS
 
         local = dolfinx.fem.assemble_scalar(dolfinx.fem.form(f * dx, jit_params=JIT_PARAMS))
         return self.comm.allreduce(local)

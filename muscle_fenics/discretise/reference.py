@@ -39,8 +39,8 @@ import dolfinx
 import numpy as np
 import ufl
 
+from muscle_fenics.core import petsc as mp
 from muscle_fenics.physics.matrix import TISSUES
-from muscle_fenics.solve import petsc as mp
 
 CENTROID = np.array([[0.25, 0.25, 0.25]])
 HEX_CENTROID = np.array([[0.5, 0.5, 0.5]])

@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.elements import EmbeddedElements, EmbeddedTerm
-from muscle_fenics.solve.state import StepState
 
 PENALTY = 1000.0
 """β: anchor stiffness in units of the held tissue's E·area / h."""

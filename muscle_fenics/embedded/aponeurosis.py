@@ -3,7 +3,7 @@
 The sheet's vertices are embedded points
 (:class:`muscle_fenics.embedded.elements.EmbeddedElements`);
 each evaluation forms their positions x = X + J u, the triangles' energies, vertex forces and
-exact tangents (muscle_fenics/physics/membrane.py), and adds Jᵀ r and Jᵀ K J (symmetric: only the
+exact tangents (muscle_fenics/laws/membrane.py), and adds Jᵀ r and Jᵀ K J (symmetric: only the
 upper node-pair blocks are summed). A stepper vector term.
 """
 
@@ -11,15 +11,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.elements import EmbeddedElements, EmbeddedTerm
 from muscle_fenics.embedded.embedding import EmbeddingError
-from muscle_fenics.physics.membrane import (
+from muscle_fenics.laws.membrane import (
     MembraneLaw,
     TriangleMesh,
     membrane_forces,
     reference_geometry,
 )
-from muscle_fenics.solve.state import StepState
 
 
 class SheetEmbeddingError(ValueError):

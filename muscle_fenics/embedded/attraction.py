@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.elements import EmbeddedElements, EmbeddedTerm
 from muscle_fenics.model.surface import vertex_areas
-from muscle_fenics.solve.state import StepState
 
 
 class Attraction(EmbeddedTerm):

@@ -45,9 +45,9 @@ import numpy as np
 import scipy.sparse
 from mpi4py import MPI
 
+from muscle_fenics.core.petsc import ADD
+from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.embedding import Embedding, csr_gather
-from muscle_fenics.solve.petsc import ADD
-from muscle_fenics.solve.state import StepState
 
 
 @numba.njit(cache=True)

@@ -8,7 +8,7 @@ slope of the motion under way instead of the one at rest (measured, verification
 `linearized` against `newton` from −3.5 / −12.3 / −2.6 % to +0.4 / −0.2 / +0.04 % for the
 parallel / pennate / bipennate coarse models).
 
-Every segment of every fiber is a Hill contractile element (:mod:`muscle_fenics.physics.hill`) with
+Every segment of every fiber is a Hill contractile element (:mod:`muscle_fenics.laws.hill`) with
 optimal length Lc0 = its initial length (the paper: "Lc0 was automatically set as initial fiber
 length"; ``fibers.rest_stretch`` = λ_rest sets Lc0 = L_initial / λ_rest instead) and maximal
 force F0 / Nbf, so that a fiber carries F0 / Nbf in isometric tetanus and
@@ -23,12 +23,12 @@ import typing
 
 import numpy as np
 
+from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.elements import EmbeddedTerm
 from muscle_fenics.embedded.lines import EmbeddedLines
 from muscle_fenics.embedded.segments import stretches_and_rates
+from muscle_fenics.laws.hill import ForceVelocity, HillLaw
 from muscle_fenics.model.architecture import FiberSet
-from muscle_fenics.physics.hill import ForceVelocity, HillLaw
-from muscle_fenics.solve.state import StepState
 
 
 class _LineModel(EmbeddedTerm):

@@ -30,8 +30,8 @@ import dolfinx.fem.petsc
 import numpy as np
 import ufl
 
-from muscle_fenics.solve import petsc as mp
-from muscle_fenics.solve.state import StepState
+from muscle_fenics.core import petsc as mp
+from muscle_fenics.core.state import StepState
 
 GHOST_PENALTY = 0.3
 """γ / (μ0 h): the default of ``grid.ghost_penalty``."""

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.elements import EmbeddedElements
 from muscle_fenics.embedded.segments import line_forces
-from muscle_fenics.solve.state import StepState
 
 
 class EmbeddedLines(EmbeddedElements):

@@ -1,2 +1,2 @@
-"""What a scene describes, independent of any mesh: the muscle, its tendon, laws, fiber
+"""What a scene describes, independent of any mesh: the muscle, its tendon, fiber
 architectures, surfaces."""

@@ -25,12 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from muscle_fenics.laws.hill import HillLaw
+from muscle_fenics.laws.materials import MatrixLaw
+from muscle_fenics.laws.membrane import MembraneLaw, TriangleMesh
 from muscle_fenics.model import architecture as arch
-from muscle_fenics.model.materials import MatrixLaw
 from muscle_fenics.model.surface import Surface, vertex_areas
 from muscle_fenics.model.tendon import Tendon
-from muscle_fenics.physics.hill import HillLaw
-from muscle_fenics.physics.membrane import MembraneLaw, TriangleMesh
 from muscle_fenics.signals.activation import Activation
 
 

@@ -1,2 +1,2 @@
-"""Laws and loads: the matrix energy, the Hill law, the membrane law, supports and loads, the
-activation's owner, the 1D muscle-tendon unit."""
+"""The physics on a discretisation: the fraction-weighted matrix energy, supports, loads and
+reactions, and the one owner of the activation and the load scale."""

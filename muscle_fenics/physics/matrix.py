@@ -44,7 +44,7 @@ from muscle_fenics.forms.mooney_rivlin import (
     deviatoric_stress,
     volumetric_energy,
 )
-from muscle_fenics.model.materials import MatrixLaw
+from muscle_fenics.laws.materials import MatrixLaw
 
 TISSUES = ("muscle", "tendon")
 LAW_KEYS = ("C10", "C01", "C20", "C02", "C11", "K")

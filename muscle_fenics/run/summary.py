@@ -57,7 +57,7 @@ class SolverStats:
 
 @dataclass(frozen=True, slots=True)
 class WireSummary:
-    """The 1D muscle–tendon unit (muscle_fenics/physics/mtu.py)."""
+    """The 1D muscle–tendon unit (muscle_fenics/laws/mtu.py)."""
 
     path_length_m: float
     optimal_fiber_length_m: float

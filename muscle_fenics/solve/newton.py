@@ -20,8 +20,8 @@ from __future__ import annotations
 import time
 import typing
 
-from muscle_fenics.config.options import Scheme, SolverOptions
-from muscle_fenics.solve import petsc as mp
+from muscle_fenics.core import petsc as mp
+from muscle_fenics.core.options import Scheme, SolverOptions
 from muscle_fenics.solve.problem import Problem
 
 REUSE_ABOVE = 500

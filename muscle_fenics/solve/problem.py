@@ -44,9 +44,9 @@ import numpy as np
 import ufl
 import ufl.algorithms
 
-from muscle_fenics.config.options import Scheme, SolverOptions
-from muscle_fenics.solve import petsc as mp
-from muscle_fenics.solve.state import StepState
+from muscle_fenics.core import petsc as mp
+from muscle_fenics.core.options import Scheme, SolverOptions
+from muscle_fenics.core.state import StepState
 
 
 class ResidualTerm(typing.Protocol):

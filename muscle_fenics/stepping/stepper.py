@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from muscle_fenics.config.options import Scheme, SolverOptions
-from muscle_fenics.solve import petsc as mp
+from muscle_fenics.core import petsc as mp
+from muscle_fenics.core.options import Scheme, SolverOptions
 from muscle_fenics.solve.newton import NewtonSolver
 from muscle_fenics.solve.problem import Physics, Problem, ReportingTerm
 from muscle_fenics.stepping.continuation import Continuation

@@ -1,13 +1,13 @@
 """Numerical choices as typed objects: how a muscle is discretised and how its steps are solved.
 
-Each option is defined once, here, as a settings field (muscle_fenics/config/settings.py: default,
+Each option is defined once, here, as a settings field (muscle_fenics/core/settings.py: default,
 documentation, check): the scene schema's ``[grid]``, ``[reference]``, ``[solver]`` and
 ``[registration]`` sections are these dataclasses (``[solver]`` and ``[registration]`` add
 the run's time grid and the target file), and the plan (muscle_fenics/config/describe.py) hands them
 to the discretisation factory (muscle_fenics/discretise/discretisation.py), the solvers
 (muscle_fenics/solve/, muscle_fenics/stepping/) and the registration, which read nothing else
 of the scene. They validate in ``__post_init__``: a bad value raises
-:class:`~muscle_fenics.config.settings.SettingError` naming the field.
+:class:`~muscle_fenics.core.settings.SettingError` naming the field.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import enum
 import typing
 from dataclasses import dataclass
 
-from muscle_fenics.config.settings import (
+from muscle_fenics.core.settings import (
     OptionsTable,
     SettingError,
     between,

@@ -2,7 +2,7 @@
 single-key check; the typed error that carries its key.
 
 The scene schema (muscle_fenics/config/scene.py) and the numerical options that the discretisation
-and the solvers read (muscle_fenics/config/options.py) are both made of such fields, so that a
+and the solvers read (muscle_fenics/core/options.py) are both made of such fields, so that a
 setting is defined once: its default, its documentation and its range check live in one
 place. :func:`check_fields` runs the checks of a dataclass' fields (from ``__post_init__``);
 a failure raises :class:`SettingError` naming the field, which the scene reader prefixes
@@ -91,4 +91,4 @@ def one_of(*allowed):
 
 class OptionsTable(tuple):
     """A free table of (key, value-as-string) pairs, validated where it is used
-    (``[solver.petsc]``: against PETSc, muscle_fenics/solve/petsc.py)."""
+    (``[solver.petsc]``: against PETSc, muscle_fenics/core/petsc.py)."""

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from muscle_fenics.config.settings import SettingError
+from muscle_fenics.core.settings import SettingError
 
 N_PER_CM2 = 1.0e4
 """One N/cm² in Pa."""

@@ -7,7 +7,7 @@ length l_t spans the path length L_mt (both ends fixed: constant):
     L_mt = l_m cos α + l_t,        l_m sin α = h = l_m0 sin α0     (constant thickness),
 
 with l_m0, α0 the fiber length and pennation at rest. The fiber force is the volumetric
-model's Hill law (:mod:`muscle_fenics.physics.hill`) with λ = l_m / l_opt, λ̇ = l̇_m / l_opt:
+model's Hill law (:mod:`muscle_fenics.laws.hill`) with λ = l_m / l_opt, λ̇ = l̇_m / l_opt:
 
     F_m = F0 (a fl(λ) fv(λ̇) + fp(λ)) + β F0 λ̇ / Vvm          (β: fiber damping, 0 = none),
 
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from muscle_fenics.physics.hill import HillLaw
+from muscle_fenics.laws.hill import HillLaw
 
 
 class WireTendon(str, enum.Enum):
