@@ -36,7 +36,7 @@ import numpy as np
 
 from muscle_fenics.run.driver import Observer
 
-SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
+SCENES = Path(__file__).resolve().parents[2] / "demos" / "scenes"
 PROTOCOL = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.2",
             "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "output.fields_every=0"]
 VARIANTS = {"parallel": [], "pennate": [], "bipennate": []}
@@ -86,7 +86,8 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     held = held_state(sim)
     held["insertion_force_N"] = None if insertion is None else [float(f) for f in insertion]
     u = probe(sim.u, probe_points(sim.muscle.morph))
-    return {"status": status, "message": message, "n_cells": sim.disc.summary.n_cells,
+    return {"status": status, "message": message, "scheme": scene.solver.scheme.value,
+            "dt_s": scene.solver.dt, "n_cells": sim.disc.summary.n_cells,
             "n_dofs": sim.n_dofs, "setup_s": setup,
             "ms_per_step": 1e3 * wall / n, "steps_per_s": n / wall, "times": times,
             "forces": forces, "peak_N": float(np.max(np.abs(forces), initial=0.0)),
@@ -263,7 +264,7 @@ def stored_reference(arch: str, folder: Path) -> dict | None:
     return min(og, key=lambda r: r["cell_size_m"]) if og else None
 
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 
 
 def run_bench(out: Path, arch: str, quick: bool, repeats: int | None = None,
@@ -296,13 +297,10 @@ def run_bench(out: Path, arch: str, quick: bool, repeats: int | None = None,
         r["steps_per_s"] = float(np.median([x["steps_per_s"] for x in runs]))
         r["ms_per_step"] = 1e3 / r["steps_per_s"]
         r["peak_rss_mb"] = max(x["peak_rss_mb"] for x in runs)
-        scheme = next(o.split("=")[1] for o in overrides if o.startswith("solver.scheme"))
-        dt = next((float(o.split("=")[1]) for o in overrides if o.startswith("solver.dt")),
-                  0.005)
         errors = compare(r, ref) if r["status"] == "ok" else {
             "force_error": None, "displacement_error": None, "message": r["message"]}
-        rows.append({"case": label, "model": "embedded", "arch": arch, "scheme": scheme,
-                     "dt": dt, "status": r["status"], **_summary(r), **errors})
+        rows.append({"case": label, "model": "embedded", "arch": arch, "scheme": r["scheme"],
+                     "dt": r["dt_s"], "status": r["status"], **_summary(r), **errors})
         print(f"{label:40s} {r['n_cells']:4d} hexes {r['steps_per_s']:8.1f} steps/s "
               + (f"force error {100 * rows[-1]['force_error']:5.1f} %" if r["status"] == "ok"
                  else f"failed: {r['message']}"), flush=True)
