@@ -72,7 +72,8 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     sim = build(scene, comm)
     sim.stepper.warm_up()  # numba's kernels load (or compile) here, not in the first step
     setup = time.perf_counter() - t0
-    grid = time_grid(scene.solver.t_end, scene.solver.dt)
+    plan = sim.plan
+    grid = time_grid(plan.t_end, plan.dt)
     record = _InMemory(sim.boundary.end_force_vectors)
     t0 = time.perf_counter()
     outcome = drive(sim.stepper, grid, 0, [record], None, sim.comm)
@@ -86,8 +87,8 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     held = held_state(sim)
     held["insertion_force_N"] = None if insertion is None else [float(f) for f in insertion]
     u = probe(sim.u, probe_points(sim.muscle.morph))
-    return {"status": status, "message": message, "scheme": scene.solver.scheme.value,
-            "dt_s": scene.solver.dt, "n_cells": sim.disc.summary.n_cells,
+    return {"status": status, "message": message, "scheme": plan.solver.scheme.value,
+            "dt_s": plan.dt, "n_cells": sim.disc.summary.n_cells,
             "n_dofs": sim.n_dofs, "setup_s": setup,
             "ms_per_step": 1e3 * wall / n, "steps_per_s": n / wall, "times": times,
             "forces": forces, "peak_N": float(np.max(np.abs(forces), initial=0.0)),

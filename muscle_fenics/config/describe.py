@@ -1,8 +1,10 @@
 """The scene translated, once, into typed objects: the :class:`~muscle_fenics.model.muscle.Muscle`
 and the numerical choices (:mod:`muscle_fenics.core.options`) of a :class:`Plan`.
 
-This is the only module below the CLI that reads the scene schema; everything after it (the
-discretisation factory, the physics, the stepper, the outputs) reads the plan. Scene values
+This is the one translation of the scene schema for the layers below; everything after it
+(the discretisation factory, the physics, the solvers, the outputs) reads the plan. Of the
+applications above it, the CLI reads scenes, personalise writes them, autores keys its cache
+by them. Scene values
 that can only be judged once built (fiber points outside the surface, an unreadable
 activation file, degenerate sheets) are reported here as :class:`SceneError`, naming the key.
 """
@@ -26,6 +28,7 @@ from muscle_fenics.core.options import (
     RegistrationOptions,
     SolverOptions,
 )
+from muscle_fenics.core.settings import SettingError
 from muscle_fenics.laws.hill import HillLaw
 from muscle_fenics.laws.membrane import MembraneLaw, TriangleMesh, merge
 from muscle_fenics.laws.mtu import MuscleTendonUnit, WireTendon
@@ -330,9 +333,8 @@ def membrane_model(scene: Scene, morph) -> MembraneModel:
     try:
         law = MembraneLaw(m.youngs_modulus, m.poisson_ratio, m.thickness,
                           m.transverse_modulus or None, m.law)
-    except ValueError as exc:
-        raise SceneError("membrane.transverse_modulus", m.transverse_modulus,
-                         str(exc).split(": ", 1)[-1]) from None
+    except SettingError as exc:  # the law's field names are the section's keys
+        raise SceneError(f"membrane.{exc.key}", exc.value, exc.reason) from None
     return MembraneModel(sheet, law, None if m.file else scene.fibers.architecture)
 
 

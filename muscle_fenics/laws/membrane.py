@@ -44,6 +44,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from muscle_fenics.core.settings import SettingError
+
 
 class MembraneForm(str, enum.Enum):
     """The sheet's strain energy: ``neo_hookean`` (compressible, compression-stable; the
@@ -68,15 +70,15 @@ class MembraneLaw:
 
     def __post_init__(self):
         if not self.youngs_modulus > 0:
-            raise ValueError(f"youngs_modulus = {self.youngs_modulus}: must be > 0")
+            raise SettingError("youngs_modulus", self.youngs_modulus, "must be > 0")
         if not 0.0 <= self.poisson_ratio < 0.5:
-            raise ValueError(f"poisson_ratio = {self.poisson_ratio}: must be in [0, 0.5)")
+            raise SettingError("poisson_ratio", self.poisson_ratio, "must be in [0, 0.5)")
         if not self.thickness > 0:
-            raise ValueError(f"thickness = {self.thickness}: must be > 0")
+            raise SettingError("thickness", self.thickness, "must be > 0")
         if self.transverse_modulus is not None and not (
                 0 < self.transverse_modulus <= self.youngs_modulus):
-            raise ValueError(f"transverse_modulus = {self.transverse_modulus}: must be in "
-                             f"(0, youngs_modulus = {self.youngs_modulus}]")
+            raise SettingError("transverse_modulus", self.transverse_modulus,
+                               f"must be in (0, youngs_modulus = {self.youngs_modulus}]")
 
     @property
     def transverse(self) -> float:
