@@ -124,3 +124,39 @@ def jacobian_errors(stepper, x0, w, epsilons, comm) -> list[float]:
         errors.append(float(np.sqrt(num / den)))
     return errors
 
+
+
+def assert_meshio_reads_the_series(out: Path, elsewhere: Path) -> int:
+    """meshio's TimeSeriesReader, from the working folder ``elsewhere``, reads every step of
+    each series in ``out`` with the arrays :func:`read_series` gives; returns the steps
+    compared."""
+    import meshio
+    import numpy as np
+
+    from muscle_fenics.run.series import read_series
+
+    elsewhere.mkdir(parents=True, exist_ok=True)
+    here = os.getcwd()
+    os.chdir(elsewhere)
+    compared = 0
+    try:
+        for path in sorted(Path(out).resolve().glob("*.xdmf")):
+            ours = read_series(path)
+            with meshio.xdmf.TimeSeriesReader(path) as reader:
+                points, cells = reader.read_points_cells()
+                assert np.array_equal(points, ours.points), path.name
+                assert len(cells) == 1 and np.array_equal(cells[0].data, ours.cells)
+                assert reader.num_steps == len(ours.times), path.name
+                for k in range(reader.num_steps):
+                    t, point_data, cell_data = reader.read_data(k)
+                    assert t == ours.times[k]
+                    assert set(point_data) == set(ours.point_data[k])
+                    assert set(cell_data) == set(ours.cell_data[k])
+                    for name, a in point_data.items():
+                        assert np.array_equal(a, ours.point_data[k][name]), (path.name, name)
+                    for name, a in cell_data.items():
+                        assert np.array_equal(a[0], ours.cell_data[k][name]), (path.name, name)
+                    compared += 1
+    finally:
+        os.chdir(here)
+    return compared

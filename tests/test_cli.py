@@ -54,7 +54,7 @@ def test_uniaxial_scene_end_to_end(tmp_path, capsys):
     xdmf = (out / "fields.xdmf").read_text()
     for name in ("displacement", "max_principal_green_lagrange_strain", "volume_fraction"):
         assert f'Name="{name}"' in xdmf
-    assert (out / "fields.bin").stat().st_size > 0
+    assert (out / "fields.h5d" / "step_000000.h5").stat().st_size > 0
 
 
 def test_max_principal_strain_of_uniaxial_stretch(comm, tmp_out):

@@ -14,13 +14,20 @@
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import time
 
 import numpy as np
 import pytest
-from conftest import SCENES, cli_command, cli_env
+from conftest import (
+    SCENES,
+    assert_meshio_reads_the_series,
+    cli_command,
+    cli_env,
+    forces_serial_and_on_two_ranks,
+)
 from mpi4py import MPI
 
 from muscle_fenics.run.series import SeriesWriter, read_series
@@ -60,20 +67,27 @@ def test_series_round_trip_and_reopen(comm, tmp_out):
 
 
 @pytest.mark.skip_in_parallel
-def test_a_binary_file_cut_anywhere_after_the_indexed_steps_leaves_them_readable(tmp_path):
+def test_a_step_cut_anywhere_after_the_indexed_steps_leaves_them_readable(tmp_path):
+    """The step being written when the run is killed: its file partly out (cut at any byte,
+    or not there), and the index of the steps before it; those steps read back whole."""
+    from muscle_fenics.run.series import data_folder
+
     path = tmp_path / "s.xdmf"
     pts = np.random.default_rng(1).random((6, 3))
     w = SeriesWriter(path, MPI.COMM_SELF, pts, [[0, 1, 2], [3, 4, 5]], "triangle")
     w.write(0.0, {"u": pts})
     w.write(0.5, {"u": 2 * pts})
     index = path.read_text()
-    size = path.with_suffix(".bin").stat().st_size
-    w.write(1.0, {"u": 3 * pts})  # the step "being written" when killed: data partly out
+    w.write(1.0, {"u": 3 * pts})
     w.close()
     path.write_text(index)
-    for cut in (size, size + 8, size + 100):
-        with open(path.with_suffix(".bin"), "r+b") as f:
-            f.truncate(cut)
+    last = data_folder(path) / "step_000002.h5"
+    whole = last.read_bytes()
+    for cut in (0, 8, len(whole) // 2, None):
+        if cut is None:
+            last.unlink()
+        else:
+            last.write_bytes(whole[:cut])
         s = read_series(path)
         assert np.allclose(s.times, [0.0, 0.5]) and np.array_equal(s.point_data[1]["u"],
                                                                    2 * pts)
@@ -113,6 +127,7 @@ def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(
             s = read_series(out / f"{name}.xdmf")
             assert len(s.times) >= 1 and np.all(np.diff(s.times) > 0)
             assert all(np.all(np.isfinite(d["displacement"])) for d in s.point_data)
+        assert assert_meshio_reads_the_series(out, tmp_path / f"elsewhere{attempt}") >= 3
         latest = json.loads((out / "checkpoint" / "latest.json").read_text())
         written = (out / "forces.csv").read_text().count("\n") - 1
         assert latest["steps"] % 9 == 0 and latest["rows"] <= written
@@ -131,6 +146,7 @@ def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(
             assert np.max(np.abs(p["displacement"] - q["displacement"])) <= 1e-12
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["n_steps"] == len(reference)
+    assert assert_meshio_reads_the_series(out, tmp_path / "elsewhere") >= 3
     assert summary["resumed_at_s"] > 0
 
 
@@ -217,3 +233,22 @@ def test_output_folder_policy_and_resume_errors(tmp_path, capsys):
     assert main([*base, "--set", "solver.t_end=0.05", "--overwrite"]) == 0
     assert (out / "unrelated.txt").exists() and not (out / "checkpoint").exists()
     assert main([*base, "--resume", "--overwrite"]) == 2
+
+
+@pytest.mark.skip_in_parallel
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+def test_meshio_reads_finished_runs_written_serially_and_on_two_ranks(tmp_path):
+    """The pennate scene with its sheets (fields, fibers and membrane series), 1 and 2 ranks:
+    meshio reads every step of every series from another folder, with read_series' arrays;
+    the two runs' fiber and sheet series (rank 0's gathered arrays) are equal."""
+    s, p, _ = forces_serial_and_on_two_ranks(
+        ["run", str(SCENES / "pennate.toml"), "--quiet", "--set", "solver.t_end=0.02",
+         "--set", "activation.constant=0.5", "--set", "output.fields_every=1"], tmp_path)
+    assert np.allclose(s[:, 2], p[:, 2], rtol=1e-8)
+    for run in ("s", "p"):
+        assert assert_meshio_reads_the_series(tmp_path / run, tmp_path / f"cwd_{run}") == 15
+    for name in ("fibers", "membrane"):
+        a, b = read_series(tmp_path / "s" / f"{name}.xdmf"), read_series(
+            tmp_path / "p" / f"{name}.xdmf")
+        assert np.allclose(a.point_data[-1]["displacement"], b.point_data[-1]["displacement"],
+                           atol=1e-12)

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import SCENES, cli_command, cli_env
+from conftest import SCENES, assert_meshio_reads_the_series, cli_command, cli_env
 
 from muscle_fenics.run.series import read_series
 
@@ -43,4 +43,5 @@ def test_signal_ends_the_run_cleanly(sig, code, tmp_path):
         series = read_series(out / f"{name}.xdmf")
         assert len(series.points) > 0 and len(series.times) >= 2
         assert series.times[-1] <= summary["t_reached_s"] + 1e-12
+    assert assert_meshio_reads_the_series(out, tmp_path / "elsewhere") >= 4
     assert (out / "forces.sto").read_text().count("\n") >= len(forces)

@@ -340,15 +340,17 @@ def _continuum_fibers(disc: Discretisation, fm: FiberModel, u, a_t):
     return term
 
 
-OUTPUT_FILES = ("forces.csv", "forces.sto", "summary.json", "fields.xdmf", "fields.bin",
-                "fibers.xdmf", "fibers.bin", "membrane.xdmf", "membrane.bin")
-"""What a run writes (and the checkpoint folder); removed from the folder before it starts."""
+OUTPUT_FILES = ("forces.csv", "forces.sto", "summary.json", "fields.xdmf", "fibers.xdmf",
+                "membrane.xdmf", "fields.bin", "fibers.bin", "membrane.bin")
+"""What a run writes (the .bin files: series of earlier versions); removed from the folder
+before it starts, with :data:`OUTPUT_FOLDERS`."""
+OUTPUT_FOLDERS = ("fields.h5d", "fibers.h5d", "membrane.h5d", checkpoint.FOLDER)
+"""The series' HDF5 folders (muscle_fenics/run/series.py) and the checkpoints."""
 
 
 def run_outputs(out: Path) -> list[str]:
     """The names of a run's outputs present in ``out``."""
-    names = [n for n in OUTPUT_FILES if (out / n).exists()]
-    return names + ([checkpoint.FOLDER] if (out / checkpoint.FOLDER).exists() else [])
+    return [n for n in (*OUTPUT_FILES, *OUTPUT_FOLDERS) if (out / n).exists()]
 
 
 def clear_outputs(out: Path) -> None:
@@ -358,7 +360,9 @@ def clear_outputs(out: Path) -> None:
     for name in OUTPUT_FILES:
         (out / name).unlink(missing_ok=True)
         (out / (name + ".tmp")).unlink(missing_ok=True)
-    shutil.rmtree(out / checkpoint.FOLDER, ignore_errors=True)
+    for name in OUTPUT_FOLDERS:
+        shutil.rmtree(out / name, ignore_errors=True)
+
 
 THIN_SUPPORT = 1e-3
 """Cell volume fraction below which embedded points are reported as nearly unsupported."""

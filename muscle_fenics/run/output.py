@@ -1,4 +1,4 @@
-"""Outputs of a run: forces.csv (flushed every step), summary.json, fields.xdmf (+ .bin).
+"""Outputs of a run: forces.csv (flushed every step), summary.json, fields.xdmf (+ fields.h5d/).
 
 ``fibers.xdmf`` (when the scene has fibers): the fibers as a line mesh in the reference
 configuration with the displacement of each point and the tension of each segment (N) per
@@ -123,7 +123,7 @@ def _finite(value, key: str, bad: list):
 
 
 class FieldsWriter:
-    """fields.xdmf (+ fields.bin, muscle_fenics/run/series.py): displacement and max principal
+    """fields.xdmf (+ fields.h5d/, muscle_fenics/run/series.py): displacement and max principal
     Green–Lagrange strain (per cell, and averaged at the vertices) per output step, and the
     volume fraction per cell (static).
 
