@@ -62,6 +62,14 @@ def _parser() -> argparse.ArgumentParser:
                      metavar="KEY=VALUE")
     reg.add_argument("--quiet", action="store_true")
     sub.add_parser("schema", help="print every scene key with its default (markdown)")
+    plot = sub.add_parser("plot", help="draw a run's forces and deformed muscle into "
+                          "RUN_DIR/plots/ (muscle_fenics/apps/plot.py)")
+    plot.add_argument("run_dir", type=Path)
+    plot.add_argument("--compare", type=Path, action="append", default=[], metavar="DIR",
+                      help="another run folder (a wire run's too) overlaid on the forces")
+    plot.add_argument("--times", type=float, nargs="+", default=None, metavar="T",
+                      help="times of the deformed muscle, s (default: rest, peak force, end)")
+    plot.add_argument("--format", default="png", choices=["png", "pdf", "svg"])
     bench = sub.add_parser("bench", help="the speed/accuracy sweep (muscle_fenics/apps/bench.py)")
     bench.add_argument("--out", type=Path, required=True, help="output folder")
     bench.add_argument("--arch", default="parallel", choices=["parallel", "pennate", "bipennate"])
@@ -195,6 +203,17 @@ def _main(argv: list[str] | None) -> int:
         from muscle_fenics.config.scene import schema_markdown
 
         print(schema_markdown())
+        return 0
+    if args.command == "plot":
+        from muscle_fenics.apps.plot import PlotError, plot_run
+
+        try:
+            figures = plot_run(args.run_dir, tuple(args.compare),
+                               None if args.times is None else tuple(args.times), args.format)
+        except PlotError as exc:
+            return _fail(str(exc))
+        for fig in figures:
+            print(f"wrote {fig.path}")
         return 0
     if args.command == "bench":
         from muscle_fenics.apps.bench import run_bench

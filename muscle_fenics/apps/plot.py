@@ -1,0 +1,238 @@
+"""``muscle-fenics plot RUN_DIR``: a run drawn into RUN_DIR/plots/ (matplotlib, off-screen).
+
+- ``forces.FMT``: the tendon (insertion) and origin forces and the activation against time,
+  from forces.csv; runs given with ``--compare`` (a wire run's folder among them) overlaid;
+- ``deformed.FMT`` (a run with fields.xdmf): the deformed muscle at chosen times (default:
+  rest, the peak tendon force, the end; each the nearest written step), two sections per time:
+  sagittal (the plane y = y_c through the muscle's axis, seen along y) and transverse (the
+  plane x = x_c at mid-length, seen along x). Each section is the plane cut through the
+  reference cells, drawn at the deformed positions (exact on the cells' edges, where the
+  displacement is interpolated linearly), coloured by the cell's maximum principal
+  Green–Lagrange strain and as opaque as the cell is full of material; the fibers within a
+  slab of the plane (a quarter of the muscle's extent across the plane) are drawn as deformed
+  lines coloured by their segment tension, the aponeuroses' cut as black lines.
+
+A folder that holds no run (no forces.csv) is refused with one line. Works on finished and
+interrupted runs alike (both leave complete series).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from muscle_fenics.run.series import Series, read_series
+
+FORMATS = ("png", "pdf", "svg")
+EDGES = {"hexahedron": ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
+                        (0, 4), (1, 5), (2, 6), (3, 7)),
+         "tetra": ((0, 1), (1, 2), (2, 0), (0, 3), (1, 3), (2, 3)),
+         "triangle": ((0, 1), (1, 2), (2, 0))}
+"""The edges of each cell type (VTK vertex order)."""
+
+
+class PlotError(ValueError):
+    """A folder or an option that cannot be drawn (one line)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Figure:
+    """A written figure: its file and the titles of its panels."""
+
+    path: Path
+    panels: tuple[str, ...]
+
+
+def _forces(run: Path) -> dict[str, np.ndarray]:
+    path = run / "forces.csv"
+    if not path.is_file():
+        raise PlotError(f"{run} holds no run (no forces.csv)")
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise PlotError(f"{path} has no steps")
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def _label(run: Path) -> str:
+    try:
+        s = json.loads((run / "summary.json").read_text())
+    except (OSError, ValueError):
+        return run.name
+    model = s.get("model", "")
+    what = "wire" if model == "wire" else f"{model}, {s.get('n_cells', 0)} cells"
+    scene = Path(s.get("scene") or run.name).stem
+    return f"{scene} ({what}, {s.get('status', '?')})"
+
+
+def plot_forces(run: Path, compare: tuple[Path, ...], out: Path, fmt: str) -> Figure:
+    """Tendon and origin force, and activation, against time (see the module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, axa) = plt.subplots(2, 1, figsize=(8, 6), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1]})
+    for k, r in enumerate((run, *compare)):
+        f = _forces(r)
+        color = f"C{k}"
+        ax.plot(f["time_s"], f["tendon_force_N"], color=color, label=f"{_label(r)}: tendon")
+        ax.plot(f["time_s"], f["origin_force_N"], color=color, ls="--", lw=1,
+                label=f"{_label(r)}: origin")
+        axa.plot(f["time_s"], f["activation"], color=color)
+    ax.set_ylabel("force (N)")
+    ax.set_title(f"Tendon (insertion) and origin forces: {_label(run)}")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    axa.set_ylabel("activation")
+    axa.set_xlabel("time (s)")
+    axa.set_title("Activation a(t)", fontsize=10)
+    axa.grid(alpha=0.3)
+    fig.tight_layout()
+    path = out / f"forces.{fmt}"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Figure(path, (ax.get_title(), axa.get_title()))
+
+
+def section(series: Series, k: int, axis: int, value: float, data: str | None = None):
+    """The cut of series step k's cells by the reference plane X[axis] = value: a list of
+    (deformed polygon or segment (m, 3), the cell's value of ``data``), cells of every type
+    in EDGES; the polygon's vertices ordered around the cut."""
+    X = series.points
+    x = X + series.point_data[k]["displacement"]
+    values = series.cell_data[k].get(data) if data else None
+    out = []
+    d = X[:, axis] - value
+    for c, cell in enumerate(series.cells):
+        dc = d[cell]
+        if dc.min() > 0 or dc.max() < 0:
+            continue
+        ref, cur = [], []
+        for i, j in EDGES[series.cell_type]:
+            a, b = dc[i], dc[j]
+            if (a < 0) != (b < 0) or a == 0:
+                s = 0.0 if a == b else a / (a - b)
+                ref.append((1 - s) * X[cell[i]] + s * X[cell[j]])
+                cur.append((1 - s) * x[cell[i]] + s * x[cell[j]])
+        if len(ref) < 2:
+            continue
+        ref, cur = np.array(ref), np.array(cur)
+        plane = [q for q in range(3) if q != axis]
+        centre = ref[:, plane].mean(axis=0)
+        order = np.argsort(np.arctan2(ref[:, plane[1]] - centre[1], ref[:, plane[0]] - centre[0]))
+        out.append((cur[order], None if values is None else float(values[c])))
+    return out
+
+
+def _step_near(times: np.ndarray, t: float) -> int:
+    return int(np.argmin(np.abs(times - t)))
+
+
+def plot_deformed(run: Path, times: tuple[float, ...] | None, out: Path, fmt: str) -> Figure:
+    """The deformed muscle's sections at ``times`` (see the module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    fields = read_series(run / "fields.xdmf")
+    if len(fields.times) == 0:
+        raise PlotError(f"{run}/fields.xdmf has no steps")
+    fibers = read_series(run / "fibers.xdmf") if (run / "fibers.xdmf").exists() else None
+    sheets = read_series(run / "membrane.xdmf") if (run / "membrane.xdmf").exists() else None
+    if times is None:
+        f = _forces(run)
+        peak = float(f["time_s"][int(np.argmax(np.abs(f["tendon_force_N"])))])
+        times = (0.0, peak, float(fields.times[-1]))
+    steps = list(dict.fromkeys(_step_near(fields.times, t) for t in times))  # each once
+    lo, hi = fields.points.min(axis=0), fields.points.max(axis=0)
+    # just off the middle: a plane on a node plane would cut the cells on both of its sides
+    centre = 0.5 * (lo + hi) + 1e-6 * (hi - lo)
+    strain = "max_principal_green_lagrange_strain"
+    vmax = max(float(np.max(np.abs(fields.cell_data[k][strain]))) for k in steps) or 1.0
+    tmax = 1.0
+    if fibers is not None:
+        tmax = max(float(np.max(np.abs(fibers.cell_data[_step_near(fibers.times,
+                                                                    fields.times[k])]
+                                       ["tension_N"]))) for k in steps) or 1.0
+    views = (("sagittal", 1, (0, 2), "x (mm)", "z (mm)"),
+             ("transverse", 0, (1, 2), "y (mm)", "z (mm)"))
+    fig, axes = plt.subplots(len(steps), 2, figsize=(12, 3.4 * len(steps)), squeeze=False,
+                             gridspec_kw={"width_ratios": [2.2, 1]})
+    titles = []
+    for row, k in enumerate(steps):
+        t = float(fields.times[k])
+        for col, (name, axis, (p, q), xl, yl) in enumerate(views):
+            ax = axes[row, col]
+            cut = section(fields, k, axis, centre[axis], strain)
+            fraction = section(fields, k, axis, centre[axis], "volume_fraction")
+            polys = PolyCollection([1e3 * c[:, [p, q]] for c, _ in cut], cmap="viridis",
+                                   edgecolors="0.4", linewidths=0.3)
+            polys.set_array(np.array([v for _, v in cut]))
+            polys.set_clim(0.0, vmax)
+            # a cell's opacity is its material fraction: the lattice's empty parts stay pale
+            polys.set_alpha(np.clip([v for _, v in fraction], 0.1, 1.0))
+            ax.add_collection(polys)
+            if col == 0:
+                fig.colorbar(polys, ax=ax, label="max principal strain (Green–Lagrange)",
+                             fraction=0.05)
+            if fibers is not None:
+                kf = _step_near(fibers.times, t)
+                x = fibers.points + fibers.point_data[kf]["displacement"]
+                mid = 0.5 * (fibers.points[fibers.cells[:, 0]]
+                             + fibers.points[fibers.cells[:, 1]])
+                slab = np.abs(mid[:, axis] - centre[axis]) < 0.125 * (hi[axis] - lo[axis])
+                segs = 1e3 * x[fibers.cells[slab]][:, :, [p, q]]
+                lines = LineCollection(segs, cmap="inferno", linewidths=1.2)
+                lines.set_array(fibers.cell_data[kf]["tension_N"][slab])
+                lines.set_clim(0.0, tmax)
+                ax.add_collection(lines)
+                if col == 0:
+                    fig.colorbar(lines, ax=ax, label="fiber tension (N)", fraction=0.05)
+            if sheets is not None:
+                ks = _step_near(sheets.times, t)
+                for seg, _ in section(sheets, ks, axis, centre[axis]):
+                    ax.plot(1e3 * seg[:, p], 1e3 * seg[:, q], color="k", lw=1.5)
+            ax.set_aspect("equal")
+            ax.autoscale_view()
+            ax.set_xlabel(xl)
+            ax.set_ylabel(yl)
+            where = f"y = {1e3 * centre[1]:.1f} mm" if axis == 1 else \
+                f"x = {1e3 * centre[0]:.1f} mm"
+            title = f"{name} section ({where}), t = {t:.3g} s"
+            ax.set_title(title, fontsize=10)
+            titles.append(title)
+    fig.suptitle(f"Deformed muscle: {_label(run)}; cells by strain"
+                 + (", fibers by tension" if fibers is not None else "")
+                 + (", aponeuroses in black" if sheets is not None else ""))
+    fig.tight_layout()
+    path = out / f"deformed.{fmt}"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Figure(path, tuple(titles))
+
+
+def plot_run(run: Path, compare: tuple[Path, ...] = (), times: tuple[float, ...] | None = None,
+             fmt: str = "png") -> list[Figure]:
+    """Every figure of the run in ``run``/plots/ (see the module docstring)."""
+    run = Path(run)
+    if fmt not in FORMATS:
+        raise PlotError(f"--format {fmt}: must be one of {', '.join(FORMATS)}")
+    if not run.is_dir():
+        raise PlotError(f"{run} is not a folder")
+    _forces(run)
+    for c in compare:
+        _forces(Path(c))
+    out = run / "plots"
+    out.mkdir(exist_ok=True)
+    figures = [plot_forces(run, tuple(Path(c) for c in compare), out, fmt)]
+    if (run / "fields.xdmf").exists():
+        figures.append(plot_deformed(run, times, out, fmt))
+    return figures

@@ -1,0 +1,77 @@
+"""``muscle-fenics plot``: the figures of a short run, their panels, the refusals."""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+from conftest import SCENES, cli_command, cli_env
+
+RAMP = "activation={ramp={t0=0.0, t1=0.02, a0=0.0, a1=1.0}}"
+
+
+@pytest.fixture(scope="module")
+def pennate_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("plot") / "run"
+    done = subprocess.run(cli_command(
+        "run", str(SCENES / "pennate.toml"), "--out", str(out), "--quiet", "--set",
+        "solver.t_end=0.04", "--set", "output.fields_every=2", "--set", RAMP),
+        env=cli_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def _is_image(path, magic: bytes) -> bool:
+    return path.read_bytes()[:len(magic)] == magic
+
+
+@pytest.mark.skip_in_parallel
+def test_plot_draws_the_forces_and_the_deformed_muscle(pennate_run):
+    from muscle_fenics.apps.plot import plot_run
+
+    figures = plot_run(pennate_run)
+    forces, deformed = figures
+    assert forces.path == pennate_run / "plots" / "forces.png"
+    assert _is_image(forces.path, b"\x89PNG")
+    assert forces.panels[0].startswith("Tendon (insertion) and origin forces")
+    # rest, the peak force and the end: the peak is at the end of this ramp, so two times,
+    # each with a sagittal and a transverse section
+    assert _is_image(deformed.path, b"\x89PNG")
+    assert [p.split(" section")[0] for p in deformed.panels] == ["sagittal", "transverse"] * 2
+    assert "t = 0 s" in deformed.panels[0] and "t = 0.04 s" in deformed.panels[-1]
+
+
+@pytest.mark.skip_in_parallel
+def test_a_section_of_a_cell_is_its_deformed_cut():
+    """One unit hex stretched by 10 % along x: its cut by the plane y = 0.5 is the deformed
+    unit square x ∈ [0, 1.1], z ∈ [0, 1]."""
+    from muscle_fenics.apps.plot import section
+    from muscle_fenics.run.series import Series
+
+    X = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                  [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=float)
+    u = np.zeros_like(X)
+    u[:, 0] = 0.1 * X[:, 0]
+    s = Series(X, np.arange(8)[None, :], "hexahedron", np.array([0.0]),
+               [{"displacement": u}], [{"e": np.array([0.3])}])
+    (poly, value), = section(s, 0, 1, 0.5, "e")
+    assert value == 0.3 and len(poly) == 4
+    assert np.allclose(np.sort(poly[:, 0]), [0, 0, 1.1, 1.1])
+    assert np.allclose(poly[:, 1], 0.5) and np.allclose(np.sort(poly[:, 2]), [0, 0, 1, 1])
+
+
+@pytest.mark.skip_in_parallel
+def test_plot_formats_and_refusals(pennate_run, tmp_path):
+    done = subprocess.run(cli_command("plot", str(pennate_run), "--format", "svg",
+                                      "--times", "0.02", "--compare", str(pennate_run)),
+                          env=cli_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert (pennate_run / "plots" / "forces.svg").read_text().lstrip().startswith("<?xml")
+    assert (pennate_run / "plots" / "deformed.svg").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    refused = subprocess.run(cli_command("plot", str(empty)), env=cli_env(),
+                             capture_output=True, text=True)
+    assert refused.returncode == 2 and "holds no run" in refused.stderr
+    assert "Traceback" not in refused.stderr
