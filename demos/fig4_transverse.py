@@ -44,6 +44,9 @@ parser.add_argument("--architectures", nargs="+",
 parser.add_argument("--activations", nargs="+", type=float, default=None,
                     help="default 0, 0.1, ..., 1 (--quick: 0, 0.5, 1)")
 parser.add_argument("--no-strain", action="store_true", help="skip the strain-plane runs")
+parser.add_argument("--replot", action="store_true",
+                    help="redraw fig4.png from the rows stored in --out/fig4.json (no runs; "
+                         "the strain planes are not stored, so none are drawn)")
 parser.add_argument("--scene", type=Path, default=None,
                     help="one scene file instead of the shipped architectures (e.g. a "
                          "registered muscle's registered.toml)")
@@ -124,7 +127,12 @@ def transverse(arch, a, fields_dir=None):
 # %%
 rows = []
 t_start = time.perf_counter()
-for arch in ARCHS:
+if args.replot:
+    stored = json.loads((args.out / "fig4.json").read_text())
+    rows = stored["rows"]
+    args.force, args.radius = stored["force_N"], stored["radius_m"]
+    ARCHS = list(dict.fromkeys(r["architecture"] for r in rows))
+for arch in [] if args.replot else ARCHS:
     for a in ACTIVATIONS:
         (d_half, d_full), sim, substeps = transverse(arch, a)
         F = args.force
@@ -134,7 +142,7 @@ for arch in ARCHS:
                      "tangent_N_per_m": 0.5 * F / (d_full - d_half), "substeps": substeps})
         say(f"{arch:9s} a = {a:.1f}: δ = {1e3 * d_full:.4f} mm, k = {F / d_full:.1f} N/m "
             f"(tangent {0.5 * F / (d_full - d_half):.1f}), {substeps} sub-steps")
-elapsed = time.perf_counter() - t_start
+elapsed = stored["seconds"] if args.replot else time.perf_counter() - t_start
 say(f"{len(rows)} cases in {elapsed:.1f} s")
 
 # %% [markdown]
@@ -144,7 +152,7 @@ say(f"{len(rows)} cases in {elapsed:.1f} s")
 arch_s = "bipennate" if "bipennate" in ARCHS else ARCHS[0]
 z_plane = 0.0 if args.scene is None else patch_position(scene_file(arch_s))[2]
 planes = []
-for a in () if args.no_strain else STRAIN_ACTIVATIONS:
+for a in () if args.no_strain or args.replot else STRAIN_ACTIVATIONS:
     _, sim, _ = transverse(arch_s, a, args.out / f"fields_a{a:.1f}")
     surface = sim.muscle.surface
     lo, hi = surface.bounds
@@ -181,8 +189,8 @@ if comm.rank == 0:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig = plt.figure(figsize=(13, 7.5))
-    ax = fig.add_subplot(2, 1, 1)
+    fig = plt.figure(figsize=(13, 7.5) if planes else (11, 4.5))
+    ax = fig.add_subplot(2, 1, 1) if planes else fig.add_subplot(1, 1, 1)
     for arch in ARCHS:
         rs = [r for r in rows if r["architecture"] == arch]
         ax.plot([r["activation"] for r in rs], [r["secant_N_per_m"] for r in rs], "o-",
@@ -191,8 +199,12 @@ if comm.rank == 0:
                 color=ax.lines[-1].get_color(), alpha=0.6, label=f"{arch} (tangent)")
     ax.set_xlabel("activation a")
     ax.set_ylabel("transverse stiffness (N/m)")
-    ax.set_title(f"(a) transverse pull of {args.force:g} N over a {1e3 * args.radius:g} mm "
-                 f"patch at mid-belly, both tendon ends held, coarse grid")
+    hexes = sorted({r["hexes"] for r in rows})
+    grid = (f"{hexes[0]} hexes" if len(hexes) == 1 else
+            f"{hexes[0]}–{hexes[-1]} hexes")
+    ax.set_title(f"{'(a) ' if planes else ''}transverse stiffness: a pull of {args.force:g} N "
+                 f"over a {1e3 * args.radius:g} mm patch at mid-belly, both tendon ends held, "
+                 f"quasi-static, {grid}", fontsize=10)
     ax.legend(ncol=3, fontsize=8)
     vmax = max((float(np.nanmax(p[2])) for p in planes), default=1.0)
     for i, (a, pts, e, ring) in enumerate(planes):
@@ -206,5 +218,7 @@ if comm.rank == 0:
     if planes:
         fig.colorbar(sc, ax=fig.axes[1:], shrink=0.8,
                      label="max principal Green–Lagrange strain")
+    if not planes:
+        fig.tight_layout()
     fig.savefig(args.out / "fig4.png", dpi=120)
     print(f"wrote {args.out}/fig4.csv, fig4.json, fig4.png")
