@@ -144,6 +144,12 @@ def test_known_transform_is_recovered(kind, tmp_path_factory):
     assert s["max_forward_mm"] * 1e-3 < 0.01 * cell, s
     assert s["max_backward_mm"] * 1e-3 < 0.01 * cell, s
     assert s["min_det_F"] > 0.99
+    if MPI.COMM_WORLD.size == 1 and kind == "similarity":  # `plot` draws a register folder
+        from muscle_fenics.apps.plot import plot_run
+
+        (figure,) = plot_run(out)
+        assert figure.path.name == "registration.png" and figure.path.stat().st_size > 0
+        assert figure.panels[0].startswith("Two-sided surface distance")
     x, seg = _read_lines(out / "fibers.xdmf")
     x0 = plan(scene).muscle.fibers.fibers
     d0 = x0.points[x0.segments[:, 1]] - x0.points[x0.segments[:, 0]]

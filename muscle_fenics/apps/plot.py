@@ -12,8 +12,12 @@
   slab of the plane (a quarter of the muscle's extent across the plane) are drawn as deformed
   lines coloured by their segment tension, the aponeuroses' cut as black lines.
 
-A folder that holds no run (no forces.csv) is refused with one line. Works on finished and
-interrupted runs alike (both leave complete series).
+- ``registration.FMT`` (a ``register`` output folder, with registration.csv): the two-sided
+  surface distances (mean, 95th percentile, max; muscle → target and target → muscle) and the
+  smallest det F per stiffness stage.
+
+A folder that holds neither a run (forces.csv) nor a registration is refused with one line.
+Works on finished and interrupted runs alike (both leave complete series).
 """
 
 from __future__ import annotations
@@ -50,7 +54,8 @@ class Figure:
 def _forces(run: Path) -> dict[str, np.ndarray]:
     path = run / "forces.csv"
     if not path.is_file():
-        raise PlotError(f"{run} holds no run (no forces.csv)")
+        raise PlotError(f"{run} holds no run (no forces.csv) and no registration "
+                        "(no registration.csv)")
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     if not rows:
@@ -219,20 +224,69 @@ def plot_deformed(run: Path, times: tuple[float, ...] | None, out: Path, fmt: st
     return Figure(path, tuple(titles))
 
 
+def plot_registration(run: Path, out: Path, fmt: str) -> Figure:
+    """The registration's convergence per stage (see the module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(run / "registration.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise PlotError(f"{run}/registration.csv has no stages")
+    col = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    fig, (ax, axd) = plt.subplots(1, 2, figsize=(11, 4))
+    for side, color in (("forward", "C0"), ("backward", "C1")):
+        label = "muscle → target" if side == "forward" else "target → muscle"
+        ax.plot(col["stage"], col[f"mean_{side}_mm"], "o-", color=color, label=f"{label}: mean")
+        ax.plot(col["stage"], col[f"p95_{side}_mm"], "s--", color=color, label="95th percentile")
+        ax.plot(col["stage"], col[f"max_{side}_mm"], ":", color=color, label="max")
+    ax.set_yscale("log")
+    ax.set_xlabel("stage (0: after the pre-alignment)")
+    ax.set_ylabel("surface distance (mm)")
+    ax.set_title("Two-sided surface distance per stiffness stage", fontsize=10)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    axd.plot(col["stage"], col["min_det_F"], "o-", color="C2")
+    axd.set_xlabel("stage")
+    axd.set_ylabel("smallest det F")
+    axd.set_title("Smallest det F over the Gauss points", fontsize=10)
+    axd.grid(alpha=0.3)
+    from matplotlib.ticker import MaxNLocator
+
+    for a in (ax, axd):
+        a.xaxis.set_major_locator(MaxNLocator(integer=True))
+    axd.ticklabel_format(axis="y", useOffset=False)
+    fig.suptitle(f"Registration of {run.name}")
+    fig.tight_layout()
+    path = out / f"registration.{fmt}"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Figure(path, (ax.get_title(), axd.get_title()))
+
+
 def plot_run(run: Path, compare: tuple[Path, ...] = (), times: tuple[float, ...] | None = None,
              fmt: str = "png") -> list[Figure]:
-    """Every figure of the run in ``run``/plots/ (see the module docstring)."""
+    """Every figure of the run (or registration) in ``run``/plots/ (see the module
+    docstring)."""
     run = Path(run)
     if fmt not in FORMATS:
         raise PlotError(f"--format {fmt}: must be one of {', '.join(FORMATS)}")
     if not run.is_dir():
         raise PlotError(f"{run} is not a folder")
-    _forces(run)
+    registration = (run / "registration.csv").is_file()
+    if not registration:
+        _forces(run)
     for c in compare:
         _forces(Path(c))
     out = run / "plots"
     out.mkdir(exist_ok=True)
-    figures = [plot_forces(run, tuple(Path(c) for c in compare), out, fmt)]
-    if (run / "fields.xdmf").exists():
-        figures.append(plot_deformed(run, times, out, fmt))
+    figures = []
+    if registration:
+        figures.append(plot_registration(run, out, fmt))
+    if (run / "forces.csv").is_file():
+        figures.append(plot_forces(run, tuple(Path(c) for c in compare), out, fmt))
+        if (run / "fields.xdmf").exists():
+            figures.append(plot_deformed(run, times, out, fmt))
     return figures
