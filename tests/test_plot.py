@@ -75,3 +75,32 @@ def test_plot_formats_and_refusals(pennate_run, tmp_path):
                              capture_output=True, text=True)
     assert refused.returncode == 2 and "holds no run" in refused.stderr
     assert "Traceback" not in refused.stderr
+
+
+@pytest.mark.skip_in_parallel
+def test_loads_csv_holds_the_load_and_its_displacement(tmp_path):
+    """loads.csv: for the box's stretch, the prescribed end displacement (λ − 1) L s and the
+    insertion's reaction of forces.csv; for a point load, s |F| and the displacement at the
+    load's position along it (probed independently); `plot` draws the curve."""
+    from muscle_fenics.apps.plot import plot_run
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.run.probes import probe
+
+    box = build(load_scene(SCENES / "uniaxial.toml"))
+    box.run(tmp_path / "box", progress=False)
+    loads = np.genfromtxt(tmp_path / "box" / "loads.csv", delimiter=",", names=True)
+    forces = np.genfromtxt(tmp_path / "box" / "forces.csv", delimiter=",", names=True)
+    length = box.plan.muscle.surface.bounds[1][0] - box.plan.muscle.surface.bounds[0][0]
+    assert np.allclose(loads["load_displacement_m"], 0.2 * length * loads["load_scale"])
+    assert np.allclose(loads["load_N"], forces["tendon_force_N"], rtol=1e-9)
+    sim = build(load_scene(SCENES / "muscle.toml", ["solver.t_end=0.02"]))
+    sim.run(tmp_path / "point", progress=False)
+    last = np.genfromtxt(tmp_path / "point" / "loads.csv", delimiter=",", names=True)[-1]
+    (load,) = sim.muscle.supports.point_loads
+    f = np.asarray(load.force)
+    u = probe(sim.u, np.array([load.position]))[0]
+    assert last["load_N"] == pytest.approx(sim.boundary.scale_at(0.02) * np.linalg.norm(f))
+    assert last["load_displacement_m"] == pytest.approx(u @ f / np.linalg.norm(f), rel=1e-9)
+    figures = plot_run(tmp_path / "box")
+    assert [fig.path.name for fig in figures][:2] == ["forces.png", "load_displacement.png"]

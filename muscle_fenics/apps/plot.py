@@ -12,6 +12,9 @@
   slab of the plane (a quarter of the muscle's extent across the plane) are drawn as deformed
   lines coloured by their segment tension, the aponeuroses' cut as black lines.
 
+- ``load_displacement.FMT`` (a run with point loads or a box's stretch, which writes
+  loads.csv): the applied load against its work-conjugate displacement, the compared runs'
+  overlaid;
 - ``registration.FMT`` (a ``register`` output folder, with registration.csv): the two-sided
   surface distances (mean, 95th percentile, max; muscle → target and target → muscle) and the
   smallest det F per stiffness stage.
@@ -224,6 +227,35 @@ def plot_deformed(run: Path, times: tuple[float, ...] | None, out: Path, fmt: st
     return Figure(path, tuple(titles))
 
 
+def plot_load_displacement(run: Path, compare: tuple[Path, ...], out: Path, fmt: str
+                           ) -> Figure:
+    """The applied load against its displacement (see the module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for k, r in enumerate((run, *compare)):
+        if not (r / "loads.csv").is_file():
+            continue
+        with open(r / "loads.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        d = np.array([0.0] + [float(x["load_displacement_m"]) for x in rows])
+        load = np.array([0.0] + [float(x["load_N"]) for x in rows])
+        ax.plot(1e3 * d, load, "o-", ms=3, color=f"C{k}", label=_label(r))
+    ax.set_xlabel("load displacement along the load (mm)")
+    ax.set_ylabel("applied load (N)")
+    ax.set_title(f"Load against displacement: {_label(run)}", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / f"load_displacement.{fmt}"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Figure(path, (ax.get_title(),))
+
+
 def plot_registration(run: Path, out: Path, fmt: str) -> Figure:
     """The registration's convergence per stage (see the module docstring)."""
     import matplotlib
@@ -287,6 +319,9 @@ def plot_run(run: Path, compare: tuple[Path, ...] = (), times: tuple[float, ...]
         figures.append(plot_registration(run, out, fmt))
     if (run / "forces.csv").is_file():
         figures.append(plot_forces(run, tuple(Path(c) for c in compare), out, fmt))
+        if (run / "loads.csv").is_file():
+            figures.append(plot_load_displacement(run, tuple(Path(c) for c in compare), out,
+                                                  fmt))
         if (run / "fields.xdmf").exists():
             figures.append(plot_deformed(run, times, out, fmt))
     return figures

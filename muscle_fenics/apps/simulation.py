@@ -44,11 +44,19 @@ from muscle_fenics.run.observers import (
     Checkpoints,
     ForcesLog,
     LiveFeed,
+    LoadLog,
     Pacing,
     ProgressBar,
     SeriesOutput,
 )
-from muscle_fenics.run.output import EmbeddedWriter, FieldsWriter, ForcesWriter, write_summary
+from muscle_fenics.run.output import (
+    LOAD_COLUMNS,
+    EmbeddedWriter,
+    FieldsWriter,
+    ForcesWriter,
+    RowsWriter,
+    write_summary,
+)
 from muscle_fenics.run.summary import FiberSummary, GridSetup, RunSummary, SolverStats
 from muscle_fenics.run.timegrid import time_grid
 from muscle_fenics.solve.problem import MassLumping, Physics
@@ -182,6 +190,10 @@ class Simulation:
         if feed is not None:
             observers.append(LiveFeed(feed, self.loads, comm))
         observers += [log, series]
+        if self.boundary.has_load_curve:
+            observers.append(LoadLog(RowsWriter(out / "loads.csv", LOAD_COLUMNS, comm,
+                                                None if at is None else at.rows),
+                                     self.boundary))
         if bar:
             observers.append(ProgressBar(len(times) - 1 - (at.steps if at else 0)))
         observers.append(Checkpoints(out, comm, self.stepper, times, p.checkpoint_every, log,
@@ -340,8 +352,8 @@ def _continuum_fibers(disc: Discretisation, fm: FiberModel, u, a_t):
     return term
 
 
-OUTPUT_FILES = ("forces.csv", "forces.sto", "summary.json", "fields.xdmf", "fibers.xdmf",
-                "membrane.xdmf", "fields.bin", "fibers.bin", "membrane.bin")
+OUTPUT_FILES = ("forces.csv", "forces.sto", "loads.csv", "summary.json", "fields.xdmf",
+                "fibers.xdmf", "membrane.xdmf", "fields.bin", "fibers.bin", "membrane.bin")
 """What a run writes (the .bin files: series of earlier versions); removed from the folder
 before it starts, with :data:`OUTPUT_FOLDERS`."""
 OUTPUT_FOLDERS = ("fields.h5d", "fibers.h5d", "membrane.h5d", checkpoint.FOLDER)

@@ -242,6 +242,28 @@ class Boundary:
         emb, forces = self.point_loads
         emb.add_forces(b_local, -float(self.load_scale.value) * forces)
 
+    @property
+    def has_load_curve(self) -> bool:
+        """Point loads (patches included), or a box's prescribed stretch: a load with a
+        displacement it works on (:meth:`load_point`)."""
+        return self.point_loads is not None or (
+            self.kind != BoundaryKind.FIXED_ENDS and self.supports.stretch != 1.0)
+
+    def load_point(self, f_int_local: np.ndarray, u_local: np.ndarray) -> tuple[float, float]:
+        """(applied load N, its work-conjugate displacement m) of a state: for point loads
+        s |Σ f_i| and Σ f_i · u(x_i) / |Σ f_i| (a patch: its points' weighted mean
+        displacement along its force); for a box's stretch, the insertion's reaction and the
+        prescribed end displacement. Collective."""
+        if self.point_loads is None:
+            return (self.end_forces(f_int_local, u_local)["insertion"],
+                    float(self.ux_end.value))
+        comm = self.mesh.comm
+        emb, forces = self.point_loads
+        total = comm.allreduce(forces.sum(axis=0) if len(forces) else np.zeros(3))
+        norm = float(np.linalg.norm(total))
+        work = comm.allreduce(float(np.sum(forces * emb.positions(u_local))))
+        return float(self.load_scale.value) * norm, work / norm if norm > 0 else 0.0
+
     def scale_at(self, t: float) -> float:
         """The load scale s(t) of stretch and loads: 0 until ``ramp_start``, then linear over
         ``ramp_time``."""

@@ -48,6 +48,24 @@ class ForcesLog(Observer):
         self.writer.close()
 
 
+class LoadLog(Observer):
+    """loads.csv rows (runs with point loads or a box's stretch): the load scale, the applied
+    load and its work-conjugate displacement per accepted sub-step (``boundary``:
+    muscle_fenics/physics/boundary.py)."""
+
+    def __init__(self, writer, boundary):
+        self.writer, self.boundary = writer, boundary
+
+    def after(self, k, t1, reports):
+        for rep in reports:
+            load, displacement = self.boundary.load_point(rep.internal_force, rep.u)
+            self.writer.row({"time_s": rep.t, "load_scale": self.boundary.scale_at(rep.t),
+                             "load_N": load, "load_displacement_m": displacement})
+
+    def close(self):
+        self.writer.close()
+
+
 class SeriesOutput(Observer):
     """The field series and the embedded models' series (writers of muscle_fenics/run/output.py)
     at the initial state and every ``every`` grid steps of ``n`` and the last (0: only the

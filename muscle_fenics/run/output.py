@@ -43,50 +43,71 @@ STO_COLUMNS = (("time", "time_s"), ("activation", "activation"),
 """forces.sto: OpenSim's labels and the forces.csv columns they hold (N, s)."""
 
 
-class ForcesWriter:
-    """forces.csv, one row per accepted step, flushed as the run goes; at close, the same
-    rows as an OpenSim storage file ``forces.sto`` (muscle_fenics/signals/opensim.py) beside it."""
+LOAD_COLUMNS = ("time_s", "load_scale", "load_N", "load_displacement_m")
+"""loads.csv: the load scale s(t), the applied load and its work-conjugate displacement
+(muscle_fenics/physics/boundary.py: Boundary.load_point)."""
 
-    def __init__(self, path: Path, comm, resume_rows: int | None = None):
-        """``resume_rows``: continue the file of an interrupted run after its first
-        ``resume_rows`` rows (the later ones are dropped)."""
+
+class RowsWriter:
+    """A CSV of ``columns``, one row per accepted step, flushed as the run goes (rank 0).
+    ``resume_rows``: continue the file of an interrupted run after its first ``resume_rows``
+    rows (the later ones are dropped)."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...], comm,
+                 resume_rows: int | None = None):
         self.rank = comm.rank
         self.path = Path(path)
-        self.rows: list[list[float]] = []
+        self.columns = columns
+        self.kept: list[str] = []
         self.file = None
         if self.rank != 0:
             return
-        header = ",".join(FORCE_COLUMNS)
-        kept = []
+        header = ",".join(columns)
         if resume_rows is not None:
             lines = self.path.read_text().splitlines()
             if not lines or lines[0] != header or len(lines) - 1 < resume_rows:
                 raise ValueError(f"{self.path} does not hold the {resume_rows} rows of the "
                                  "checkpoint")
-            kept = lines[1: 1 + resume_rows]
-            index = [FORCE_COLUMNS.index(k) for _, k in STO_COLUMNS]
-            for line in kept:
-                values = line.split(",")
-                self.rows.append([float(values[i]) for i in index])
+            self.kept = lines[1: 1 + resume_rows]
         tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text("\n".join([header, *kept]) + "\n")
+        tmp.write_text("\n".join([header, *self.kept]) + "\n")
         tmp.replace(self.path)
         self.file = open(self.path, "a")
 
     def row(self, values: dict) -> None:
         if not self.file:
             return
-        for key in FORCE_COLUMNS:
+        for key in self.columns:
             if isinstance(values[key], float) and not math.isfinite(values[key]):
                 raise ValueError(f"refusing to write a non-finite {key} = {values[key]}")
-        self.file.write(",".join(_fmt(values[k]) for k in FORCE_COLUMNS) + "\n")
+        self.file.write(",".join(_fmt(values[k]) for k in self.columns) + "\n")
         self.file.flush()
-        self.rows.append([float(values[k]) for _, k in STO_COLUMNS])
 
     def close(self) -> None:
         if self.file:
             self.file.close()
             self.file = None
+
+
+class ForcesWriter(RowsWriter):
+    """forces.csv, one row per accepted step, flushed as the run goes; at close, the same
+    rows as an OpenSim storage file ``forces.sto`` (muscle_fenics/signals/opensim.py) beside
+    it."""
+
+    def __init__(self, path: Path, comm, resume_rows: int | None = None):
+        super().__init__(path, FORCE_COLUMNS, comm, resume_rows)
+        index = [FORCE_COLUMNS.index(k) for _, k in STO_COLUMNS]
+        self.rows: list[list[float]] = [[float(line.split(",")[i]) for i in index]
+                                        for line in self.kept]
+
+    def row(self, values: dict) -> None:
+        super().row(values)
+        if self.file:
+            self.rows.append([float(values[k]) for _, k in STO_COLUMNS])
+
+    def close(self) -> None:
+        if self.file:
+            super().close()
             from muscle_fenics.signals.opensim import write_sto
 
             write_sto(self.path.with_suffix(".sto"), "muscle_fenics tendon force",
