@@ -52,7 +52,9 @@ $(STAMP): pyproject.toml Makefile
 
 demo: setup
 	@$(VENV)/bin/muscle-fenics run demos/scenes/parallel.toml --out $(DEMO_OUT) --overwrite
-	@echo "== demo results: $(DEMO_OUT)/forces.csv, summary.json, fields.xdmf, fibers.xdmf"
+	@$(VENV)/bin/muscle-fenics plot $(DEMO_OUT)
+	@echo "== demo results: $(DEMO_OUT)/forces.csv, summary.json, fields.xdmf, fibers.xdmf," \
+		"plots/forces.png, plots/deformed.png"
 
 lint: setup
 	@$(VENV)/bin/ruff check .

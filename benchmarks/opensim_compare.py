@@ -234,16 +234,22 @@ def write_outputs(results: list[dict], out: Path) -> None:
             f"{100 * d['ours vs opensim_millard']['max_abs_over_F0']:.2f} % | "
             f"{100 * d['ours vs opensim_thelen']['max_abs_over_F0']:.2f} % |")
     (out / "opensim_compare.md").write_text("\n".join(lines) + "\n")
-    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4.2), squeeze=False)
+    labels = {"ours": "muscle_fenics wire, its own curves",
+              "ours_millard_curves": "muscle_fenics wire, Millard's curves",
+              "opensim_millard": "OpenSim 4.6 Millard2012Equilibrium",
+              "opensim_thelen": "OpenSim 4.6 Thelen2003"}
     for ax, r in zip(axes[0], results, strict=True):
         t = np.array(r["times"])
         for key, style in (("ours", "-"), ("ours_millard_curves", "--"),
                            ("opensim_millard", ":"), ("opensim_thelen", "-.")):
-            ax.plot(t, r["forces"][key], style, label=key.replace("_", " "))
-        ax.set_title(f"{r['arch']} (F0 = {r['params']['F0']:.0f} N)")
+            ax.plot(t, r["forces"][key], style, label=labels[key])
+        ax.set_title(f"{r['arch']} scene's unit (F0 = {r['params']['F0']:.0f} N)", fontsize=10)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("tendon force (N)")
-    axes[0][0].legend(fontsize=8)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("1D equilibrium muscle–tendon units under the shipped EMG burst, both ends "
+                 "fixed: muscle_fenics' wire against OpenSim 4.6", fontsize=11)
     fig.tight_layout()
     fig.savefig(out / "opensim_compare.png", dpi=120)
     print("\n".join(lines))
@@ -256,7 +262,12 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, default=Path("docs/opensim"))
     parser.add_argument("--arch", nargs="+", default=["parallel", "pennate", "bipennate"])
+    parser.add_argument("--replot", action="store_true",
+                        help="redraw the figure and table from --out/opensim_compare.json")
     args = parser.parse_args()
+    if args.replot:
+        write_outputs(json.loads((args.out / "opensim_compare.json").read_text()), args.out)
+        return
     if not OPENSIM_PY.exists():
         sys.exit(f"{OPENSIM_PY} is missing: run `make opensim` first")
     write_outputs([compare(a) for a in args.arch], args.out)

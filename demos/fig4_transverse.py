@@ -213,8 +213,11 @@ if comm.rank == 0:
                          cmap="magma")
         axp.plot(1e3 * ring[:, 0], 1e3 * ring[:, 1], "k.", ms=1.5)
         axp.set_aspect("equal")
-        axp.set_title(f"(b) {arch_s}, a = {a:g}", fontsize=10)
+        axp.set_title(f"(b) {arch_s}, a = {a:g}, plane z = {1e3 * z_plane:g} mm",
+                      fontsize=10)
         axp.set_xlabel("x (mm)")
+        if i == 0:
+            axp.set_ylabel("y (mm)")
     if planes:
         fig.colorbar(sc, ax=fig.axes[1:], shrink=0.8,
                      label="max principal Green–Lagrange strain")
