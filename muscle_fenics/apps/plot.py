@@ -42,6 +42,16 @@ EDGES = {"hexahedron": ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), 
 """The edges of each cell type (VTK vertex order)."""
 
 
+def _pyplot():
+    """matplotlib's pyplot on the off-screen Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 class PlotError(ValueError):
     """A folder or an option that cannot be drawn (one line)."""
 
@@ -79,10 +89,7 @@ def _label(run: Path) -> str:
 
 def plot_forces(run: Path, compare: tuple[Path, ...], out: Path, fmt: str) -> Figure:
     """Tendon and origin force, and activation, against time (see the module docstring)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, (ax, axa) = plt.subplots(2, 1, figsize=(8, 6), sharex=True,
                                   gridspec_kw={"height_ratios": [3, 1]})
@@ -108,15 +115,15 @@ def plot_forces(run: Path, compare: tuple[Path, ...], out: Path, fmt: str) -> Fi
     return Figure(path, (ax.get_title(), axa.get_title()))
 
 
-def section(series: Series, k: int, axis: int, value: float, data: str | None = None):
-    """The cut of series step k's cells by the reference plane X[axis] = value: a list of
-    (deformed polygon or segment (m, 3), the cell's value of ``data``), cells of every type
-    in EDGES; the polygon's vertices ordered around the cut."""
+def _cut(series: Series, k: int, axis: int, value: float) -> list[tuple[np.ndarray, int]]:
+    """The cut of series step k's cells by the reference plane X[axis] = value: (deformed
+    polygon or segment (m, 3), cell index) per cut cell of a type in EDGES, the polygon's
+    vertices ordered around the cut."""
     X = series.points
     x = X + series.point_data[k]["displacement"]
-    values = series.cell_data[k].get(data) if data else None
     out = []
     d = X[:, axis] - value
+    plane = [q for q in range(3) if q != axis]
     for c, cell in enumerate(series.cells):
         dc = d[cell]
         if dc.min() > 0 or dc.max() < 0:
@@ -131,11 +138,18 @@ def section(series: Series, k: int, axis: int, value: float, data: str | None = 
         if len(ref) < 2:
             continue
         ref, cur = np.array(ref), np.array(cur)
-        plane = [q for q in range(3) if q != axis]
         centre = ref[:, plane].mean(axis=0)
         order = np.argsort(np.arctan2(ref[:, plane[1]] - centre[1], ref[:, plane[0]] - centre[0]))
-        out.append((cur[order], None if values is None else float(values[c])))
+        out.append((cur[order], c))
     return out
+
+
+def section(series: Series, k: int, axis: int, value: float, data: str | None = None):
+    """The cut of series step k's cells by the reference plane X[axis] = value (:func:`_cut`)
+    as a list of (deformed polygon or segment, the cell's value of ``data`` or None)."""
+    values = series.cell_data[k].get(data) if data else None
+    return [(poly, None if values is None else float(values[c]))
+            for poly, c in _cut(series, k, axis, value)]
 
 
 def _step_near(times: np.ndarray, t: float) -> int:
@@ -144,10 +158,7 @@ def _step_near(times: np.ndarray, t: float) -> int:
 
 def plot_deformed(run: Path, times: tuple[float, ...] | None, out: Path, fmt: str) -> Figure:
     """The deformed muscle's sections at ``times`` (see the module docstring)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from matplotlib.collections import LineCollection, PolyCollection
 
     fields = read_series(run / "fields.xdmf")
@@ -179,14 +190,14 @@ def plot_deformed(run: Path, times: tuple[float, ...] | None, out: Path, fmt: st
         t = float(fields.times[k])
         for col, (name, axis, (p, q), xl, yl) in enumerate(views):
             ax = axes[row, col]
-            cut = section(fields, k, axis, centre[axis], strain)
-            fraction = section(fields, k, axis, centre[axis], "volume_fraction")
-            polys = PolyCollection([1e3 * c[:, [p, q]] for c, _ in cut], cmap="viridis",
+            cut = _cut(fields, k, axis, centre[axis])  # once: its cells index both arrays
+            cells = np.array([c for _, c in cut], dtype=np.int64)
+            polys = PolyCollection([1e3 * poly[:, [p, q]] for poly, _ in cut], cmap="viridis",
                                    edgecolors="0.4", linewidths=0.3)
-            polys.set_array(np.array([v for _, v in cut]))
+            polys.set_array(fields.cell_data[k][strain][cells])
             polys.set_clim(0.0, vmax)
             # a cell's opacity is its material fraction: the lattice's empty parts stay pale
-            polys.set_alpha(np.clip([v for _, v in fraction], 0.1, 1.0))
+            polys.set_alpha(np.clip(fields.cell_data[k]["volume_fraction"][cells], 0.1, 1.0))
             ax.add_collection(polys)
             if col == 0:
                 fig.colorbar(polys, ax=ax, label="max principal strain (Green–Lagrange)",
@@ -230,10 +241,7 @@ def plot_deformed(run: Path, times: tuple[float, ...] | None, out: Path, fmt: st
 def plot_load_displacement(run: Path, compare: tuple[Path, ...], out: Path, fmt: str
                            ) -> Figure:
     """The applied load against its displacement (see the module docstring)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     for k, r in enumerate((run, *compare)):
@@ -258,10 +266,7 @@ def plot_load_displacement(run: Path, compare: tuple[Path, ...], out: Path, fmt:
 
 def plot_registration(run: Path, out: Path, fmt: str) -> Figure:
     """The registration's convergence per stage (see the module docstring)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     with open(run / "registration.csv", newline="") as f:
         rows = list(csv.DictReader(f))

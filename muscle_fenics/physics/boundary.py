@@ -161,6 +161,12 @@ class Boundary:
         self.signs = {"origin": -1.0, "insertion": 1.0}
         self.load_scale = dolfinx.fem.Constant(mesh, 0.0)
         self.point_loads = self._point_loads()
+        self._load_norm = 0.0
+        """|Σ f_i| of the point loads (their directions are fixed; :meth:`load_point`)."""
+        if self.point_loads is not None:
+            forces = self.point_loads[1]
+            self._load_norm = float(np.linalg.norm(comm.allreduce(
+                forces.sum(axis=0) if len(forces) else np.zeros(3))))
         self._area_form = self._area_loads(u)
 
     def _anchors(self, surface, spacing: float, youngs_modulus: float,
@@ -257,11 +263,9 @@ class Boundary:
         if self.point_loads is None:
             return (self.end_forces(f_int_local, u_local)["insertion"],
                     float(self.ux_end.value))
-        comm = self.mesh.comm
         emb, forces = self.point_loads
-        total = comm.allreduce(forces.sum(axis=0) if len(forces) else np.zeros(3))
-        norm = float(np.linalg.norm(total))
-        work = comm.allreduce(float(np.sum(forces * emb.positions(u_local))))
+        norm = self._load_norm
+        work = self.mesh.comm.allreduce(float(np.sum(forces * emb.positions(u_local))))
         return float(self.load_scale.value) * norm, work / norm if norm > 0 else 0.0
 
     def scale_at(self, t: float) -> float:
