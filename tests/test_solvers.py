@@ -179,25 +179,3 @@ def test_the_mixed_split_eliminates_to_the_reference_jacobian():
     out = sp.fieldsplit(A, r, x_lu, A00, Bt, B, C, S, "lu")
     assert out["reason"].startswith("CONVERGED") and out["error_vs_lu"] < 1e-6
     assert out["iterations"] < 60  # the augmented split's Schur preconditioner works
-
-
-@pytest.mark.skip_in_parallel
-def test_the_reference_defaults_to_the_critical_point_line_search(tmp_path):
-    """The reference's Newton uses cp unless [solver.petsc] names a line search; the embedded
-    model keeps PETSc's bt (docs/findings.md: measured on the O-grid references)."""
-    from petsc4py import PETSc
-
-    ref = ["model.kind=reference", "reference.mesh=ogrid", "reference.cell_size=0.0145",
-           "solver.scheme=newton"]
-    types = {}
-    for name, sets in (("reference", ref),
-                       ("reference, bt asked", [*ref, 'solver.petsc={snes_linesearch_type="bt"}']),
-                       ("embedded", ["solver.scheme=newton"])):
-        sim = build(load_scene(SCENES / "pennate.toml", sets))
-        view = tmp_path / f"{len(types)}.txt"
-        viewer = PETSc.Viewer().createASCII(str(view))
-        sim.stepper.solver.snes.view(viewer)
-        viewer.destroy()
-        text = view.read_text()
-        types[name] = next(t for t in ("cp", "bt") if f"type: {t}" in text)
-    assert types == {"reference": "cp", "reference, bt asked": "bt", "embedded": "bt"}

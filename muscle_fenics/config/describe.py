@@ -463,24 +463,11 @@ def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | Non
     return SpringModel(lines, ts.youngs_modulus, per_spring)
 
 
-REFERENCE_LINE_SEARCH = "cp"
-"""Newton's line search on the reference unless ``[solver.petsc]`` names one: PETSc's
-critical-point search. On the O-grid references (6 mm, `newton`, Δt = 5 ms, 8 steps) it took
-the pennate one from 95 to 70 Newton iterations (9.2 → 7.3 s/step), the bipennate one from 64
-to 46 (first step 24 → 6), the parallel one unchanged, forces equal to 1e-4 N; on the coarse
-embedded grids it costs more than it saves, so bt stays theirs (docs/findings.md, "One truth:
-the references")."""
-
-
 def solver_options(scene: Scene) -> SolverOptions:
-    """``[solver]`` without its time grid, the PETSc table checked against PETSc; the
-    reference's line search defaults to :data:`REFERENCE_LINE_SEARCH`."""
+    """``[solver]`` without its time grid, the PETSc table checked against PETSc."""
     solver = scene.solver
-    fields = {f.name: getattr(solver, f.name) for f in dataclasses.fields(SolverOptions)}
-    if scene.model.kind == ModelKind.REFERENCE and "snes_linesearch_type" not in dict(
-            solver.petsc):
-        fields["petsc"] = (*solver.petsc, ("snes_linesearch_type", REFERENCE_LINE_SEARCH))
-    options = SolverOptions(**fields)
+    options = SolverOptions(**{f.name: getattr(solver, f.name)
+                               for f in dataclasses.fields(SolverOptions)})
     if solver.petsc:
         from muscle_fenics.core.petsc import check_petsc_options, petsc_option_problem
 
