@@ -8,6 +8,24 @@
 The split lets the discretisation integrate Ψ_vol differently from Ψ_dev (selective reduced
 integration against volumetric locking, see muscle_fenics/physics/matrix.py).
 
+Newton in the mixed form. Ψ_vol is the penalty of the perturbed-Lagrangian pair
+Ψ_vol = max_p [p (J − 1) − p²/(2K)] with the pressure p an unknown per volumetric point;
+eliminated point by point it gives back K (J − 1), so the mixed and the displacement
+problems have the same solutions. Their Newton iterates differ: from a linearisation point
+F_l the mixed update of p is linear in the step,
+
+    p(F) = K (J_l − 1 + J_l F_l⁻ᵀ : (F − F_l))          (``linearised_pressure``),
+
+where the displacement form evaluates K (J(F) − 1), whose second-order term, times K ≈ 10⁴ μ,
+is what a full Newton step trips over. The residual density at F, linearised at F_l with the
+pressure carried from the previous iterate F_p, p_c = p(F_l; F_p), p_l = K (J_l − 1), is
+
+    r = P_dev : ∇v + [p(F) J F⁻ᵀ + (p_c − p_l) (J F⁻ᵀ − J_l F_l⁻ᵀ)] : ∇v:
+
+at F = F_l it is the residual of Π, and its derivative there is the condensed mixed tangent
+K (J_l F_l⁻ᵀ : ∇δu)(J_l F_l⁻ᵀ : ∇v) + p_c ∂(J F⁻ᵀ)[δu] : ∇v (muscle_fenics/physics/matrix.py
+assembles it; muscle_fenics/solve/newton.py moves F_l and F_p).
+
 The energy is the definition. For speed the deviatoric part also has its stress in closed form,
 S = 2 ∂Ψ_dev/∂C with ψ1 = ∂Ψ/∂Ī1 = C10 + 2 C20 (Ī1−3) + C11 (Ī2−3),
 ψ2 = ∂Ψ/∂Ī2 = C01 + 2 C02 (Ī2−3) + C11 (Ī1−3):
@@ -44,6 +62,18 @@ def volumetric_energy(F, K):
     """Ψ_vol(F) = K/2 (J − 1)² per unit reference volume."""
     J = ufl.det(F)
     return 0.5 * K * (J - 1.0) ** 2
+
+
+def volumetric_work(F, p, v):
+    """p J F⁻ᵀ : ∇v, the virtual work of a pressure p (Ψ_vol's: p = K (J − 1))."""
+    return p * ufl.det(F) * ufl.inner(ufl.inv(F).T, ufl.grad(v))
+
+
+def linearised_pressure(F, F_lin, K):
+    """K (J_l − 1 + J_l F_l⁻ᵀ : (F − F_l)): the mixed form's pressure after its Newton update
+    from the linearisation point F_l (module docstring); K (J − 1) at F = F_l."""
+    J_l = ufl.det(F_lin)
+    return K * (J_l - 1.0 + J_l * ufl.inner(ufl.inv(F_lin).T, F - F_lin))
 
 
 def deviatoric_stress(F, C10, C01, C20, C02, C11):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import SCENES, jacobian_errors
+from mpi4py import MPI
 
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
@@ -64,3 +65,44 @@ def test_jacobian_matches_central_differences(scene, overrides):
 
     errors = jacobian_errors(st, x0, w, (1e-2 * amplitude, 1e-3 * amplitude), sim.comm)
     assert min(errors) < 1e-6, errors
+
+
+def test_the_mixed_forms_tangent_matches_central_differences_of_its_held_residual():
+    """Inside a Newton solve in the mixed form (forms/mooney_rivlin.py) the residual is
+    linearised at u_l with the pressure carried from u_p ≠ u_l: its Jacobian at u_l (the
+    condensed mixed tangent, geometric term with the carried pressure) against central
+    differences of that held residual; and at u_l the held residual is that of Π (the
+    displacement form's, built separately)."""
+    sets = ["model.kind=reference", "reference.cell_size=0.02", "solver.scheme=newton",
+            "reference.mesh=ogrid", *FIBERS]
+    sim = build(load_scene(SCENES / "bipennate.toml", [*sets, "solver.pressure=mixed"]))
+    plain = build(load_scene(SCENES / "bipennate.toml", [*sets, "solver.pressure=displacement"]))
+    for s in (sim, plain):
+        s.boundary.update(0.05)
+    st, problem = sim.stepper, sim.stepper.problem
+    rng = np.random.default_rng(1)
+    free = np.ones(st.x.array.shape, dtype=bool)
+    for bc in sim.boundary.bcs:
+        dofs, first_ghost = bc.dof_indices()
+        free[dofs[:first_ghost]] = False
+    x_p, x0, w = st.x.copy(), st.x.copy(), st.x.copy()
+    x_p.array[:] = 1e-5 * rng.standard_normal(x0.array.shape) * free
+    x0.array[:] = x_p.array + 1e-5 * rng.standard_normal(x0.array.shape) * free
+    w.array[:] = rng.standard_normal(w.array.shape) * free
+    problem.linearise_at(x_p)
+    problem.hold_linearisation = True
+    try:
+        problem.linearise_at(x0)
+        u_l, u_p = problem.linearisation
+        assert np.max(np.abs(u_p.x.array - u_l.x.array)) > 1e-6  # the pressure is carried
+        held = problem.b.duplicate()
+        problem.residual(x0, held)
+        errors = jacobian_errors(st, x0, w, (1e-7, 1e-8), sim.comm)
+    finally:
+        problem.hold_linearisation = False
+    assert min(errors) < 1e-6, errors
+    exact = plain.stepper.problem.b.duplicate()
+    plain.stepper.problem.residual(x0, exact)
+    scale = sim.comm.allreduce(float(np.max(np.abs(exact.array))), op=MPI.MAX)
+    diff = sim.comm.allreduce(float(np.max(np.abs(held.array - exact.array))), op=MPI.MAX)
+    assert diff <= 1e-10 * scale

@@ -179,3 +179,22 @@ def test_the_mixed_split_eliminates_to_the_reference_jacobian():
     out = sp.fieldsplit(A, r, x_lu, A00, Bt, B, C, S, "lu")
     assert out["reason"].startswith("CONVERGED") and out["error_vs_lu"] < 1e-6
     assert out["iterations"] < 60  # the augmented split's Schur preconditioner works
+
+
+def test_the_mixed_form_converges_to_the_displacement_forms_solution_in_fewer_iterations(
+        tmp_out):
+    """The reference under a sudden activation (a = 0.3 from t = 0, the bipennate O-grid at
+    12 mm, where PETSc's critical-point line search cut Δt back, docs/findings.md): Newton
+    in the mixed form (the reference's default) reaches the displacement form's forces to
+    the Newton tolerance, with fewer iterations (measured: 27 against 43 in 4 steps)."""
+    sets = ["model.kind=reference", "reference.mesh=ogrid", "reference.cell_size=0.012",
+            "solver.t_end=0.02", "activation.constant=0.3"]
+    steps = {}
+    for pressure in ("mixed", "displacement"):
+        f, summary, sim = _forces("bipennate.toml", [*sets, f"solver.pressure={pressure}"],
+                                  tmp_out / pressure)
+        steps[pressure] = (f, sim.stepper.total_newton)
+    (f_m, its_m), (f_d, its_d) = steps["mixed"], steps["displacement"]
+    assert len(f_m) == len(f_d) == 4
+    assert np.max(np.abs(f_m - f_d)) <= 1e-8 * np.max(np.abs(f_d))
+    assert its_m < its_d

@@ -27,7 +27,7 @@ from muscle_fenics.config.describe import Plan
 from muscle_fenics.config.describe import plan as describe_plan
 from muscle_fenics.config.scene import Scene, SceneError
 from muscle_fenics.core import petsc as mp
-from muscle_fenics.core.options import Scheme
+from muscle_fenics.core.options import ModelKind, PressureUpdate, Scheme
 from muscle_fenics.discretise.discretisation import Discretisation, DiscretisationError, discretise
 from muscle_fenics.embedded import ghost
 from muscle_fenics.embedded.aponeurosis import Membrane, SheetEmbeddingError
@@ -304,9 +304,14 @@ def assemble(plan: Plan, comm=None) -> Simulation:
         loads.append(_PointLoads(boundary))
         models.append("point_loads")
     v = ufl.TestFunction(V)
+    pressure = plan.solver.pressure
+    mixed = pressure == PressureUpdate.MIXED or (pressure == PressureUpdate.AUTO
+                                                 and plan.model == ModelKind.REFERENCE)
+    linearisation = (dolfinx.fem.Function(V, name="u_l"), dolfinx.fem.Function(V, name="u_p")) \
+        if mixed else None
 
     def internal_force(u_n, dt):
-        form = matrix.internal_force(u, v)
+        form = matrix.internal_force(u, v, linearisation)
         return form if continuum is None else form + continuum(u_n, dt, v)
 
     physics = Physics(
@@ -319,6 +324,7 @@ def assemble(plan: Plan, comm=None) -> Simulation:
         loads=loads, external_energy=boundary.external_energy(), vector_terms=vector_terms,
         forms_name="matrix" if continuum is None else "matrix+fibers",
         loads_at=loads_now.at, apply_loads=loads_now.apply, rest_loads=np.array(Loads.REST),
+        linearisation=linearisation,
     )
     if physics.external_energy is not None:
         models.append("area_loads")

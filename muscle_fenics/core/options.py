@@ -64,6 +64,27 @@ class Scheme(str, enum.Enum):
     QUASISTATIC = "quasistatic"
 
 
+class PressureUpdate(str, enum.Enum):
+    """How Newton's iterates carry the matrix's volumetric pressure p = K (J − 1)
+    (muscle_fenics/solve/newton.py).
+
+    ``displacement``: p of the displacement iterate (the residual of Π; PETSc's backtracking
+    line search on its norm). ``mixed``: the mixed u–p form with p an unknown per volumetric
+    point, eliminated point by point: p takes its Newton update from the iterate,
+    p = K (J_k − 1 + J_k F_k⁻ᵀ : ∇Δu), the tangent's geometric term uses it, and the line
+    search measures the residual with it; a converged step is the same solution (its final
+    residual is that of Π). A full Newton step then does not raise the residual by K times
+    its volume change's second-order term, which made the pennate reference creep
+    (docs/findings.md "One truth: the references"). ``auto``: ``mixed`` on the reference,
+    ``displacement`` on the embedded grid (where it saves 5-15 % of the iterations, the
+    first step's most, at about the same time per step).
+    """
+
+    AUTO = "auto"
+    MIXED = "mixed"
+    DISPLACEMENT = "displacement"
+
+
 class Preconditioner(str, enum.Enum):
     """Preconditioner of the MINRES solves (symmetric ones only: MINRES needs an SPD one).
 
@@ -233,6 +254,10 @@ class SolverOptions:
         non_negative)
     newton_fallback: bool = setting(
         True, "a rejected linearized step is solved by Newton before dt is cut back")
+    pressure: PressureUpdate = setting(
+        PressureUpdate.AUTO, "auto | mixed | displacement: how Newton updates the matrix's "
+        "volumetric pressure (mixed: as an unknown per volumetric point, the same solution; "
+        "auto: mixed on the reference, displacement on the embedded grid)")
 
     def __post_init__(self):
         check_fields(self)

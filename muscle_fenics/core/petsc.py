@@ -155,11 +155,13 @@ def make_snes(
     pc_lag: int = 1,
     reuse: bool = False,
     extra: tuple[tuple[str, str], ...] = (),
+    line_search: str = "bt",
 ) -> PETSc.SNES:
     """SNES with KSP MINRES.
 
     ``one_iteration``: SNES ``ksponly`` (exactly one Newton step, the linearized scheme);
-    otherwise ``newtonls`` with a backtracking line search. ``pc`` is a PETSc PC type name
+    otherwise ``newtonls`` with the ``line_search`` (``bt``: backtracking; ``basic``: the full
+    step, or the one a line-search pre-check scaled). ``pc`` is a PETSc PC type name
     (``lu`` uses MUMPS in parallel and above ``MUMPS_ABOVE`` dofs, PETSc's own LU for small
     serial systems, where it is faster). ``reuse``: GMRES, the preconditioner built from a
     separate matrix that the caller refreshes when it decides (the stepper's rebuild rule).
@@ -173,7 +175,7 @@ def make_snes(
         opts[f"{prefix}snes_type"] = "ksponly"
     else:
         opts[f"{prefix}snes_type"] = "newtonls"
-        opts[f"{prefix}snes_linesearch_type"] = "bt"
+        opts[f"{prefix}snes_linesearch_type"] = line_search
     # pc_lag > 1: the factorisation is rebuilt every pc_lag-th Newton iteration (across steps),
     # GMRES then solves with the current Jacobian (MINRES needs the exact factor of a
     # symmetric operator to stay a direct solve)

@@ -42,7 +42,9 @@ import ufl
 from muscle_fenics.forms.mooney_rivlin import (
     deviatoric_energy,
     deviatoric_stress,
+    linearised_pressure,
     volumetric_energy,
+    volumetric_work,
 )
 from muscle_fenics.laws.materials import MatrixLaw
 
@@ -134,10 +136,13 @@ class Matrix:
         parts = self.energy_parts(u)
         return parts["deviatoric"] + parts["volumetric"]
 
-    def internal_force(self, u, v) -> ufl.Form:
+    def internal_force(self, u, v, linearisation=None) -> ufl.Form:
         """∂Π_matrix/∂u in direction v: the deviatoric part from its closed-form stress
         (forms/mooney_rivlin.deviatoric_stress; equal to ``ufl.derivative`` of
-        :meth:`energy`, tested), the volumetric part by ``ufl.derivative``."""
+        :meth:`energy`, tested), the volumetric part by ``ufl.derivative``; or, with a
+        ``linearisation`` (u_l, u_p), the volumetric part of the mixed form's residual
+        linearised at u_l with the pressure carried from u_p (forms/mooney_rivlin.py): equal
+        to the above at u = u_l, its derivative there the condensed mixed tangent."""
         _, dx_v = self.quadrature.measures()
         F = ufl.Identity(3) + ufl.grad(u)
 
@@ -145,7 +150,16 @@ class Matrix:
             P = deviatoric_stress(F, *[self._weighted(k, phi) for k in LAW_KEYS[:5]])
             return ufl.conditional(self._occupied(phi), ufl.inner(P, ufl.grad(v)), 0.0)
 
-        return self._sampled(work) + ufl.derivative(self._volumetric(F) * dx_v, u, v)
+        if linearisation is None:
+            return self._sampled(work) + ufl.derivative(self._volumetric(F) * dx_v, u, v)
+        u_l, u_p = linearisation
+        K = self._weighted("K", self.quadrature.phi_volumetric)
+        F_l = ufl.Identity(3) + ufl.grad(u_l)
+        p_c = linearised_pressure(F_l, ufl.Identity(3) + ufl.grad(u_p), K)
+        p_l = K * (ufl.det(F_l) - 1.0)
+        carried = (p_c - p_l) * (volumetric_work(F, 1.0, v) - volumetric_work(F_l, 1.0, v))
+        return self._sampled(work) \
+            + (volumetric_work(F, linearised_pressure(F, F_l, K), v) + carried) * dx_v
 
     def mass_density(self, density: float):
         """ρ φ (kg/m³ of mesh volume) at the deviatoric points, for the inertia term."""

@@ -13,6 +13,14 @@ forcing term ``newton_forcing`` (inexact Newton); ``quasistatic`` solves exactly
 first residual is the whole load, so Newton's relative tolerance is loose there and an
 inexact last iterate stops just under it (measured: the P2 reference's uniaxial closed form
 missed by 5e-8 on 2 ranks, docs/findings.md).
+
+In the mixed form (``solver.pressure``, core/options.PressureUpdate) Newton's line search is
+this module's (a line-search pre-check; PETSc's ``basic`` then takes the scaled step): along
+x − λ y the residual with the pressure linearised at x must fall by the Armijo fraction, the
+largest λ of 1, ½, ¼, … that does is kept, and the form is linearised at the new iterate,
+where PETSc evaluates the residual, that of Π: its norm is the convergence test's. A scene's
+``[solver.petsc] snes_linesearch_type`` replaces it: Newton then iterates the displacement
+form (the residual of Π at every trial point).
 """
 
 from __future__ import annotations
@@ -20,9 +28,16 @@ from __future__ import annotations
 import time
 import typing
 
+import numpy as np
+
 from muscle_fenics.core import petsc as mp
 from muscle_fenics.core.options import Scheme, SolverOptions
 from muscle_fenics.solve.problem import Problem
+
+LINE_SEARCH_TRIALS = 12
+"""Trials of the mixed form's line search (λ down to 2⁻¹¹)."""
+ARMIJO = 1e-4
+"""Sufficient decrease of the mixed form's line search (PETSc's bt default α)."""
 
 REUSE_ABOVE = 500
 """Global dofs above which (pc_lag = 0, LU) the factorisation is reused across Newton
@@ -49,18 +64,25 @@ class NewtonSolver:
         self._P_ready = False
         self._force_rebuild = False
         self.total_rebuilds = 0
+        self._trial = self._trial_b = None  # the mixed line search's work vectors
+        self._mixed = []  # the solvers that iterate the mixed form
         if pc_type in mp.AMG:
             self.A.setNearNullSpace(mp.rigid_body_nullspace(problem.V))
         inexact = self.reuse and problem.dynamic
 
         def solver(one_iteration: bool):
+            mixed = problem.linearisation is not None and not one_iteration \
+                and "snes_linesearch_type" not in dict(options.petsc)
             snes = mp.make_snes(
                 problem.comm, one_iteration, options.newton_max_it, options.newton_rtol,
                 options.newton_atol, options.pc_type, options.ksp_max_it,
                 options.newton_forcing if inexact and not one_iteration else options.ksp_rtol,
-                n_dofs, lag, self.reuse, options.petsc)
+                n_dofs, lag, self.reuse, options.petsc, "basic" if mixed else "bt")
             snes.setFunction(self._F, problem.b)
             snes.setJacobian(self._J, self.A, self.P)
+            if mixed:
+                snes.setLineSearchPreCheck(self._mixed_line_search, (snes,))
+                self._mixed.append(snes)
             return snes
 
         one = options.scheme == Scheme.LINEARIZED
@@ -87,6 +109,32 @@ class NewtonSolver:
         self.total_rebuilds += 1
         self.problem.clock("solver", t)
 
+    def _mixed_line_search(self, x, y, snes) -> None:
+        """The mixed form's backtracking (module docstring): y scaled in place by λ."""
+        problem = self.problem
+        if self._trial is None:
+            self._trial, self._trial_b = x.duplicate(), problem.b.duplicate()
+        trial, b = self._trial, self._trial_b
+        f0 = snes.getFunctionNorm()
+        lam, best = 1.0, None
+        for _ in range(LINE_SEARCH_TRIALS):
+            x.copy(trial)
+            trial.axpy(-lam, y)
+            self._F(snes, trial, b)
+            f = b.norm()
+            if np.isfinite(f) and f <= (1.0 - ARMIJO * lam) * f0:
+                break
+            if np.isfinite(f) and (best is None or f < best[1]):
+                best = (lam, f)
+            lam *= 0.5
+        else:  # no sufficient decrease: the best trial (Newton's tolerance decides)
+            lam = best[0] if best is not None else lam
+        if lam != 1.0:
+            y.scale(lam)
+        x.copy(trial)
+        trial.axpy(-1.0, y)
+        problem.linearise_at(trial)
+
     def _rebuild_due(self, snes) -> bool:
         ksp = snes.getKSP()
         return (self._force_rebuild or not self._P_ready
@@ -109,7 +157,14 @@ class NewtonSolver:
             predict()
             charged = sum(problem.cost.values())
             t_solve = time.perf_counter()
-            snes.solve(None, x)
+            held = any(snes is m for m in self._mixed)
+            if held:  # the first residual (and its tolerance) is that of Π
+                problem.linearise_at(x)
+            problem.hold_linearisation = held
+            try:
+                snes.solve(None, x)
+            finally:
+                problem.hold_linearisation = False
             inside = sum(problem.cost.values()) - charged  # the callbacks' share
             problem.cost["solver"] = (problem.cost.get("solver", 0.0) + time.perf_counter()
                                       - t_solve - inside)

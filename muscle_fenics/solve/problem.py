@@ -118,6 +118,11 @@ class Physics:
     rest state u = 0). None: ``update(t)`` only, no continuation."""
     apply_loads: typing.Callable[[np.ndarray], None] | None = None
     rest_loads: np.ndarray | None = None
+    linearisation: tuple[dolfinx.fem.Function, dolfinx.fem.Function] | None = None
+    """(u_l, u_p) of a residual in the mixed form (forms/mooney_rivlin.py): the point its
+    pressure is linearised about and the previous one, whose pressure it carries. The problem
+    keeps both equal to u (the residual is then that of Π), except while a Newton solve holds
+    them at its iterates (:attr:`Problem.hold_linearisation`). None: no mixed form."""
 
 
 def owned_bc_dofs(bcs) -> np.ndarray:
@@ -204,6 +209,10 @@ class Problem:
         self.version = 0
         """Bumped whenever u, u_n, v_n, Δt, t or the physics' data change: the embedded
         terms reuse their evaluation while it holds (:class:`StepState`)."""
+        self.linearisation = physics.linearisation
+        self.hold_linearisation = False
+        """Inside a Newton solve in the mixed form: the residual at trial points keeps the
+        pressure linearised at the iterate (:meth:`linearise_at` moves it)."""
         self.iterated = False
         """A linearized step is being solved by Newton (its fallback): terms use exact laws."""
         self.residual_norms: list[float] = []
@@ -285,10 +294,30 @@ class Problem:
         u.x.scatter_forward()
         self.version += 1
 
+    def linearise_at(self, x) -> None:
+        """The mixed form linearised at x: u_p := u_l (held) or x, then u_l := x."""
+        if self.linearisation is None:
+            return
+        x.ghostUpdate(addv=mp.INSERT, mode=mp.FORWARD)
+        u_l, u_p = self.linearisation
+        (u_l.vector if self.hold_linearisation else x).copy(u_p.vector)
+        x.copy(u_l.vector)
+        u_l.x.scatter_forward()
+        u_p.x.scatter_forward()
+
+    def _sync_linearisation(self) -> None:
+        """u_l = u_p := u unless a Newton solve holds them: the residual is then that of Π."""
+        if self.linearisation is None or self.hold_linearisation:
+            return
+        n = len(self.physics.u.vector.array)
+        if not np.array_equal(self.linearisation[0].x.array[:n], self.physics.u.x.array[:n]):
+            self.linearise_at(self.physics.u.vector)
+
     def residual(self, x, b) -> None:
         """b := F(x) (Dirichlet rows: x − g)."""
         t = time.perf_counter()
         self.set_state(x)
+        self._sync_linearisation()
         with b.localForm() as bl:
             bl.set(0.0)
         self.R.assemble_vector(b)
@@ -346,6 +375,7 @@ class Problem:
         """A := J(x), assembled."""
         t = time.perf_counter()
         self.set_state(x)
+        self._sync_linearisation()
         A.zeroEntries()
         name = self.physics.forms_name
         self.Jf.assemble_matrix(A, self.physics.bcs)
@@ -365,6 +395,7 @@ class Problem:
         """f_int(u) = ∂Π_int/∂u + internal vector terms at the current state (no loads, no
         inertia, no BCs), as the local array (owned + ghosts, ghosts current)."""
         t = time.perf_counter()
+        self._sync_linearisation()
         f = self.f_int
         with f.localForm() as fl:
             fl.set(0.0)
