@@ -171,7 +171,25 @@ BAD = [
     ("empty", "", "activation.emg.file"),
     ("band-above-nyquist", None, "Nyquist"),
     ("mvc-zero", None, "activation.emg.mvc"),
+    # bounds relative to the record's rate, and sizes (the filters' design is singular far
+    # below the rate; buchanan's resampling is sized by rate × duration)
+    ("lowpass-1e-300", None, "activation.emg.lowpass = 1e-300"),
+    ("band-1e-300", None, "activation.emg.band = [1e-300, 2e-300]"),
+    ("rate-1e12", None, "activation.emg.rate = 1000000000000.0"),
+    ("rate-1e-300", None, "activation.emg.rate = 1e-300"),
+    ("delay-1e9", None, "activation.emg.delay = 1000000000.0"),
+    ("lowpass-nan", None, "activation.emg.lowpass = nan"),
+    # records that do not cover the run
+    ("starts-at-1e6-s", None, "covers [1e+06"),
+    ("shorter-than-the-run", None, "set solver.t_end <= 0.4995"),
 ]
+SETS = {"lowpass-1e-300": ["activation.emg.lowpass=1e-300"],
+        "band-1e-300": ["activation.emg.band=[1e-300, 2e-300]"],
+        "rate-1e12": ["activation.emg.rate=1e12", 'activation.emg.dynamics="buchanan"'],
+        "rate-1e-300": ["activation.emg.rate=1e-300", 'activation.emg.dynamics="buchanan"'],
+        "delay-1e9": ["activation.emg.delay=1e9", 'activation.emg.dynamics="buchanan"'],
+        "lowpass-nan": ["activation.emg.lowpass=nan"],
+        "shorter-than-the-run": ["solver.t_end=0.8"]}
 
 
 @pytest.mark.skip_in_parallel
@@ -181,7 +199,11 @@ def test_bad_emg_is_one_clear_line(case, header, expected, tmp_path, capsys):
 
     t = np.arange(0, 0.5, 1 / FS)
     x = np.sin(2 * np.pi * 80 * t)
-    overrides = []
+    overrides = ["--set", "solver.t_end=0.45"]  # within the record
+    for entry in SETS.get(case, []):
+        overrides += ["--set", entry]
+    if case == "starts-at-1e6-s":
+        t = t + 1e6
     if case == "non-monotone":
         t[100] = t[99]
     if case == "nan":
@@ -192,12 +214,12 @@ def test_bad_emg_is_one_clear_line(case, header, expected, tmp_path, capsys):
     if case == "mvc-zero":
         (tmp_path / "mvc.csv").write_text("time_s,ch\n" + "\n".join(
             f"{a},0.0" for a in np.arange(0, 0.5, 1 / FS)))
-        overrides = ["--set", 'activation.emg.mvc_file="mvc.csv"']
+        overrides += ["--set", 'activation.emg.mvc_file="mvc.csv"']
     path = tmp_path / "emg.csv"
     if header is not None and case == "empty":
         path.write_text("")
     else:
-        body = "\n".join(f"{a},{b}" for a, b in zip(t, x, strict=True))
+        body = "\n".join(f"{a!r},{b!r}" for a, b in zip(t, x, strict=True))
         path.write_text((header or "time_s,ch\n") + body)
     scene = tmp_path / "s.toml"
     base = (SCENES / "parallel.toml").read_text().replace(

@@ -383,11 +383,19 @@ def _run(args, sim, feed) -> int:
     """``run``: step the simulation, report, exit 0 / 1 (failed) / 130, 143 (interrupted)."""
     from muscle_fenics.run.checkpoint import CheckpointError
 
+    def warn(warnings):
+        if sim.comm.rank == 0:
+            for warning in warnings:
+                print(f"muscle-fenics: warning: {warning}", file=sys.stderr)
+
+    warn(sim.warnings)
+    before = len(sim.warnings)
     try:
         summary = sim.run(args.out, progress=not args.quiet, feed=feed,
                           realtime=args.realtime, resume=args.resume)
     except CheckpointError as exc:
         return _fail(str(exc))
+    warn(sim.warnings[before:])  # those of the run itself (a stream that ended early)
     if sim.comm.rank == 0 and not args.quiet:
         print(f"{summary['status']}: {summary['n_steps']} steps in {summary['wall_s']:.2f} s "
               f"({summary['steps_per_s']:.1f} steps/s), tendon force peak "

@@ -111,7 +111,9 @@ class Simulation:
             if feed is not None or realtime:
                 raise checkpoint.CheckpointError("--resume: a live feed (--realtime, --stream) "
                                                  "cannot be resumed")
-            at, arrays = checkpoint.load(out, comm, p.digest)
+            rows = [out / "forces.csv"] + ([out / "loads.csv"] if self.boundary.has_load_curve
+                                           else [])
+            at, arrays = checkpoint.load(out, comm, p.digest, times, rows)
             self.stepper.restore(arrays)
         else:
             if comm.rank == 0:
@@ -131,8 +133,10 @@ class Simulation:
         message = outcome.message or "completed"
         if outcome.status == "interrupted":
             message = (f"interrupted by {outcome.signal} at t = {float(times[outcome.k]):.6g} s "
-                       f"after {log.rows} steps; every output is complete to there and the "
-                       f"run can be continued with --resume")
+                       f"after {log.rows} steps; every output is complete to there and "
+                       + ("the run, driven live, cannot be resumed (its causal chain's "
+                          "activation came with the clock)" if feed is not None or realtime
+                          else "the run can be continued with --resume"))
         events = mp.event_times(comm)
         st = self.stepper
         stats = SolverStats(
@@ -188,7 +192,7 @@ class Simulation:
             pacer = Pacer()
             observers.append(Pacing(pacer))
         if feed is not None:
-            observers.append(LiveFeed(feed, self.loads, comm))
+            observers.append(LiveFeed(feed, self.loads, comm, self.warnings))
         observers += [log, series]
         if self.boundary.has_load_curve:
             observers.append(LoadLog(RowsWriter(out / "loads.csv", LOAD_COLUMNS, comm,
@@ -197,7 +201,7 @@ class Simulation:
         if bar:
             observers.append(ProgressBar(len(times) - 1 - (at.steps if at else 0)))
         observers.append(Checkpoints(out, comm, self.stepper, times, p.checkpoint_every, log,
-                                     comm.size, p.digest))
+                                     comm.size, p.digest, feed is not None or realtime))
         return observers, log, pacer
 
     def _setup(self) -> GridSetup:

@@ -188,11 +188,13 @@ def make_activation(scene: Scene) -> act.Activation:
         path = scene.resolve(a.file)
         try:
             if path.suffix.lower() in (".sto", ".mot"):
-                return act.from_storage(path, a.column)
-            return act.from_file(path)
+                activation = act.from_storage(path, a.column)
+            else:
+                activation = act.from_file(path)
         except (act.ActivationFileError, StorageError) as exc:
             key = getattr(exc, "key", "activation.file")
             raise SceneError(key, str(path), getattr(exc, "reason", str(exc))) from None
+        return activation.held_outside(scene.solver.t_end)
     if a.emg is not None:
         return emg_activation(scene)
     if a.ramp is not None:
@@ -231,6 +233,7 @@ def emg_feed(scene: Scene, stream=None):
         if stream is not None:
             return live.stream_feed(iter(stream), mvc, p)
         t, x, _ = emg.read_record(scene.resolve(e.file), e.column)
+        emg.covers(t, scene.solver.t_end, "activation.emg.file", scene.resolve(e.file))
         return live.replay_feed(t, x, mvc, p)
     except (emg.EmgError, StorageError) as exc:
         raise SceneError(exc.key, exc.value, exc.reason) from None
@@ -246,6 +249,7 @@ def emg_activation(scene: Scene) -> act.Activation:
         return a
     try:
         t, x, name = emg.read_record(scene.resolve(e.file), e.column)
+        emg.covers(t, scene.solver.t_end, "activation.emg.file", scene.resolve(e.file))
         mvc_record = None
         if e.mvc_file:
             tm, xm, _ = emg.read_record(scene.resolve(e.mvc_file), e.column,

@@ -119,6 +119,8 @@ def _convert(value, tp, path: str, length: int | None):
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(options) == 1:  # X | None: X's own error, naming the inner key
+            return _convert(value, options[0], path, length)
         errors = []
         for option in options:
             try:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from mpi4py import MPI
 
+from muscle_fenics.core import blocking
 from muscle_fenics.stepping.report import StepFailure, StepReport
 
 
@@ -63,6 +64,10 @@ class Outcome:
     """The exception behind a failure other than a StepFailure."""
 
 
+class InputFailure(RuntimeError):
+    """An input the run reads as it goes (a live feed) failed; the message says how."""
+
+
 class Interrupts:
     """SIGINT and SIGTERM noted, not raised: the run ends at the next step boundary with every
     output closed (agreed over ranks: one allreduce per step), and the previous handlers come
@@ -81,6 +86,7 @@ class Interrupts:
 
     def _note(self, signum, frame):
         self.caught = signum
+        blocking.note(signum)  # ends a stream read or pacing sleep in progress
 
     def agreed(self, comm) -> str:
         """The signal's name if any rank caught one, else ''."""
@@ -91,6 +97,7 @@ class Interrupts:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         self._previous = {}
+        blocking.clear()
 
 
 def drive(stepper: Stepping, times: np.ndarray, start: int, observers: list[Observer],
@@ -116,7 +123,11 @@ def drive(stepper: Stepping, times: np.ndarray, start: int, observers: list[Obse
             for o in observers:
                 o.after(k, t1, reports)
         return Outcome("ok", "", n)
-    except StepFailure as exc:
+    except blocking.Interrupted as exc:  # a wait inside the step, ended by the signal
+        for o in observers:
+            o.interrupted(k)
+        return Outcome("interrupted", "", k, signal.Signals(exc.signum).name)
+    except (StepFailure, InputFailure) as exc:
         return Outcome("failed", str(exc), k)
     except Exception as exc:  # the run must end with a summary whatever went wrong
         return Outcome("failed", f"{type(exc).__name__}: {exc}", k, error=exc)

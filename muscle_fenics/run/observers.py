@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import typing
 
+from muscle_fenics.core import blocking
 from muscle_fenics.run import checkpoint
-from muscle_fenics.run.driver import Observer
+from muscle_fenics.run.driver import InputFailure, Observer
+from muscle_fenics.signals.live import StreamError
 
 
 class ForcesLog(Observer):
@@ -100,15 +102,16 @@ class Checkpoints(Observer):
     ForcesLog that knows the rows, peak and final force)."""
 
     def __init__(self, out, comm, stepper, times, every: int, log: ForcesLog, n_ranks: int,
-                 digest: str):
+                 digest: str, live: bool):
         self.out, self.comm, self.stepper, self.times = out, comm, stepper, times
         self.every, self.log, self.n_ranks, self.digest = every, log, n_ranks, digest
+        self.live = live
 
     def save(self, steps: int) -> None:
         log = self.log
         checkpoint.save(self.out, self.comm, checkpoint.Progress(
             steps, float(self.times[steps]), log.rows, log.peak, log.final, self.n_ranks,
-            self.digest), self.stepper.snapshot())
+            self.digest, self.live), self.stepper.snapshot())
 
     def after(self, k, t1, reports):
         n = len(self.times) - 1
@@ -152,9 +155,28 @@ class LiveFeed(Observer):
     """The activation of the step to t1 from a live feed (t -> a, read on rank 0 and
     broadcast), set as the loads' live value before the step (muscle_fenics/physics/loads.py)."""
 
-    def __init__(self, feed, loads, comm):
-        self.feed, self.loads, self.comm = feed, loads, comm
+    def __init__(self, feed, loads, comm, warnings: list[str]):
+        self.feed, self.loads, self.comm, self.warnings = feed, loads, comm, warnings
+
+    def close(self):
+        """The feed's warnings (a stream that ended early) join the run's, on every rank."""
+        notes = list(getattr(self.feed, "warnings", ())) if self.comm.rank == 0 else None
+        self.warnings.extend(self.comm.bcast(notes, root=0))
 
     def before(self, t1):
-        a = self.feed(t1) if self.comm.rank == 0 else None
-        self.loads.set_live(float(self.comm.bcast(a, root=0)))
+        message = None
+        if self.comm.rank == 0:  # what happened reaches every rank: no rank waits alone
+            try:
+                message = ("a", float(self.feed(t1)))
+            except blocking.Interrupted as exc:
+                message = ("interrupted", exc.signum)
+            except StreamError as exc:
+                message = ("failed", str(exc))
+            except Exception as exc:  # reported on every rank below
+                message = ("failed", f"{type(exc).__name__}: {exc}")
+        kind, value = self.comm.bcast(message, root=0)
+        if kind == "interrupted":
+            raise blocking.Interrupted(value)
+        if kind == "failed":
+            raise InputFailure(value)
+        self.loads.set_live(value)

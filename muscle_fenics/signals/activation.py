@@ -34,6 +34,20 @@ class Activation:
     def describe(self) -> str:
         return self.source
 
+    def held_outside(self, t_end: float) -> Activation:
+        """Itself, with a warning where its samples do not cover [0, t_end]: a(t) is held at
+        its first value before them and at its last after them (the documented rule)."""
+        t0, t1 = float(self.times[0]), float(self.times[-1])
+        held = []
+        if t0 > 0:
+            held.append(f"a = {self.values[0]:.4g} before its first sample at {t0:.6g} s")
+        if t1 < t_end:
+            held.append(f"a = {self.values[-1]:.4g} after its last sample at {t1:.6g} s")
+        if held:
+            self.warnings += (f"the activation {self.source} does not cover the run "
+                              f"[0, {t_end:.6g}] s: held at " + " and ".join(held),)
+        return self
+
 
 class ActivationFileError(ValueError):
     """An activation CSV that cannot be used (the message says which row and why)."""
@@ -57,7 +71,9 @@ def read_activation_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
             t, a = float(row[0]), float(row[1])
         except (ValueError, IndexError):
             raise ActivationFileError(f"row {i} is not two numbers: {row}") from None
-        if not (np.isfinite(t) and np.isfinite(a)) or not 0.0 <= a <= 1.0:
+        if not np.isfinite(t):
+            raise ActivationFileError(f"row {i}: time {t} is not a finite number")
+        if not 0.0 <= a <= 1.0:  # NaN too
             raise ActivationFileError(f"row {i}: activation {a} is not in [0, 1]")
         if times and t <= times[-1]:
             raise ActivationFileError(f"row {i}: time {t} does not increase")
@@ -85,8 +101,10 @@ def from_storage(path: Path, column: str | None) -> Activation:
     t, a = data[:, 0], data[:, labels.index(name)]
     if np.any(np.diff(t) <= 0):
         raise ActivationFileError("its times do not increase")
-    if not np.all(np.isfinite(a)) or np.any((a < 0) | (a > 1)):
-        raise ActivationFileError(f"column {name!r} has values outside [0, 1]")
+    if np.any((a < 0) | (a > 1)):
+        i = int(np.flatnonzero((a < 0) | (a > 1))[0])
+        raise ActivationFileError(f"column {name!r}, data row {i + 1}: {a[i]} is outside "
+                                  "[0, 1]")
     return Activation(t, a, f"OpenSim {path.name}:{name} ({len(t)} samples)")
 
 

@@ -92,8 +92,34 @@ class EmgProcessing:
         if not -3 < self.shape_factor < 0:
             raise EmgError("activation.emg.shape_factor", self.shape_factor,
                            "must be in (-3, 0) (Buchanan et al. 2004)")
-        if self.delay < 0:
-            raise EmgError("activation.emg.delay", self.delay, "must be >= 0 s")
+        if not 0 <= self.delay <= MAX_DELAY:
+            raise EmgError("activation.emg.delay", self.delay,
+                           f"must be in [0, {MAX_DELAY}] s (electromechanical delays are "
+                           "10-100 ms)")
+        if not MIN_TIME_CONSTANT <= self.activation_time <= MAX_TIME_CONSTANT:
+            raise EmgError("activation.emg.activation_time", self.activation_time,
+                           f"must be in [{MIN_TIME_CONSTANT}, {MAX_TIME_CONSTANT}] s")
+        if self.deactivation_time > MAX_TIME_CONSTANT:
+            raise EmgError("activation.emg.deactivation_time", self.deactivation_time,
+                           f"must be <= {MAX_TIME_CONSTANT} s")
+        lo_rate, hi_rate = RESAMPLING_RATES
+        if not lo_rate <= self.rate <= hi_rate:
+            raise EmgError("activation.emg.rate", self.rate,
+                           f"must be in [{lo_rate:g}, {hi_rate:g}] Hz (buchanan's γ are per "
+                           "sample at this rate)")
+
+
+MAX_DELAY = 0.5
+"""s: the longest electromechanical delay accepted (measured ones: 10-100 ms)."""
+MIN_TIME_CONSTANT, MAX_TIME_CONSTANT = 1e-4, 1.0
+"""s: the accepted activation/deactivation time constants (Zajac: 12-20 and 24-200 ms)."""
+RESAMPLING_RATES = (100.0, 100_000.0)
+"""Hz: buchanan's accepted resampling rates."""
+MAX_RESAMPLED = 10_000_000
+"""Samples of buchanan's resampled excitation (8 bytes each) a record may need."""
+MIN_CUTOFF_FRACTION = 1e-5
+"""Butterworth cut-offs below this fraction of the sampling rate are refused: the filter's
+design is singular there (measured: scipy raises at 1e-300 Hz)."""
 
 
 # ------------------------------------------------------------------ records
@@ -157,8 +183,39 @@ def _read_c3d(path: Path, key: str):
     rate = float(c["parameters"]["ANALOG"]["RATE"]["value"][0])
     labels = [s.strip() for s in c["parameters"]["ANALOG"]["LABELS"]["value"]]
     analogs = np.asarray(c["data"]["analogs"])[0]  # (channels, samples)
+    promised = _c3d_header_frames(path)
+    frames = c["header"]["points"]
+    read = int(frames["last_frame"]) - int(frames["first_frame"]) + 1
+    if promised is not None and read < promised:
+        raise EmgError(key, str(path), f"holds {read} frames, its header says {promised} "
+                       "(the file is cut short)")
     times = np.arange(analogs.shape[1]) / rate
     return times, {lab: analogs[k] for k, lab in enumerate(labels)}
+
+
+def _c3d_header_frames(path: Path) -> int | None:
+    """The frame count of a C3D file's header block (16-bit words 4 and 5, first and last
+    frame, little-endian as Intel and DEC files store them), which ezc3d replaces by what it
+    could read; None where the header cannot tell (a 16-bit last frame that overflowed)."""
+    with open(path, "rb") as f:
+        head = f.read(10)
+    if len(head) < 10:
+        return None
+    first, last = (int.from_bytes(head[i:i + 2], "little") for i in (6, 8))
+    if last >= 0xFFFF or last < first:
+        return None
+    return last - first + 1
+
+
+def covers(times: np.ndarray, t_end: float, key: str, path: Path) -> None:
+    """A record that drives a run must cover [0, t_end] to within one sample period: an EMG
+    record is never extrapolated (its activation before the first or after the last sample
+    is unknown)."""
+    h = float(np.median(np.diff(times)))
+    if times[0] > h * 1.001 or times[-1] < t_end - h * 1.001:
+        raise EmgError(key, str(path), f"covers [{times[0]:.6g}, {times[-1]:.6g}] s, the run "
+                       f"[0, {t_end:.6g}] s (set solver.t_end <= {times[-1]:.6g}, or give a "
+                       "record from t = 0)")
 
 
 def _check_times(t: np.ndarray, key: str, path: Path) -> None:
@@ -185,14 +242,31 @@ def _sos(p: EmgProcessing, fs: float, key: str = "activation.emg.band"):
     from scipy import signal
 
     lo, hi = p.band
+    floor = MIN_CUTOFF_FRACTION * fs
     if hi >= 0.5 * fs:
         raise EmgError(key, list(p.band), f"the band's upper edge must lie below the Nyquist "
                        f"frequency {0.5 * fs:g} Hz of a record sampled at {fs:g} Hz")
-    if p.lowpass >= 0.5 * fs:
-        raise EmgError("activation.emg.lowpass", p.lowpass, f"must lie below {0.5 * fs:g} Hz")
-    band = signal.butter(p.order, [lo, hi], btype="bandpass", fs=fs, output="sos")
-    low = signal.butter(p.order, p.lowpass, btype="lowpass", fs=fs, output="sos")
-    return band, low
+    if lo < floor:
+        raise EmgError(key, list(p.band), f"the band's lower edge must be >= {floor:.3g} Hz "
+                       f"({MIN_CUTOFF_FRACTION:g} of the sampling rate {fs:g} Hz)")
+    if not floor <= p.lowpass < 0.5 * fs:
+        raise EmgError("activation.emg.lowpass", p.lowpass,
+                       f"must lie in [{floor:.3g}, {0.5 * fs:g}) Hz for a record sampled at "
+                       f"{fs:g} Hz")
+    filters = []
+    for name, value, edges, kind in ((key, list(p.band), [lo, hi], "bandpass"),
+                                     ("activation.emg.lowpass", p.lowpass, p.lowpass,
+                                      "lowpass")):
+        try:
+            sos = signal.butter(p.order, edges, btype=kind, fs=fs, output="sos")
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise EmgError(name, value, f"no Butterworth filter of order {p.order} at "
+                           f"{fs:g} Hz ({exc})") from None
+        if not np.all(np.isfinite(sos)):
+            raise EmgError(name, value, f"the Butterworth filter of order {p.order} at "
+                           f"{fs:g} Hz is not finite")
+        filters.append(sos)
+    return tuple(filters)
 
 
 def envelope(x: np.ndarray, fs: float, p: EmgProcessing) -> np.ndarray:
@@ -248,6 +322,11 @@ def activation_from_excitation(t: np.ndarray, u: np.ndarray, p: EmgProcessing
         return t, zajac(u, float(np.median(np.diff(t))), p.activation_time,
                         p.deactivation_time)
     h = 1.0 / p.rate
+    n = (t[-1] - t[0]) * p.rate
+    if n > MAX_RESAMPLED:
+        raise EmgError("activation.emg.rate", p.rate,
+                       f"resampling the {t[-1] - t[0]:.4g} s record at it takes {n:.3g} "
+                       f"samples (at most {MAX_RESAMPLED:.0e}, {8 * MAX_RESAMPLED / 1e9:.1f} GB)")
     tr = np.arange(t[0], t[-1] + 0.5 * h, h)
     return tr, np.clip(buchanan(np.interp(tr, t, u), h, p.gamma, p.delay, p.shape_factor),
                        0.0, 1.0)

@@ -5,8 +5,10 @@ chain (:class:`muscle_fenics.signals.emg.StreamingChain`) and returns the activa
 
 - :func:`replay_feed`: a recorded EMG (the scene's ``[activation.emg]`` record) replayed;
 - :func:`stream_feed`: samples as lines ``time_s,value`` on a text stream (standard input: a
-  live amplifier's bridge or a replay tool); it blocks until a sample at or after t arrives,
-  and after the end of the stream holds the last activation.
+  live amplifier's bridge or a replay tool); it blocks until a sample at or after t arrives
+  (a signal ends the wait), measures the rate over the first samples and checks every later
+  interval against it, and after the end of the stream holds the last activation (with a
+  warning).
 
 :class:`Pacer` keeps the simulated time equal to the wall time since the start: before the
 step to t it waits until the wall clock reaches t (the input up to t exists only then), and
@@ -19,6 +21,7 @@ import time
 
 import numpy as np
 
+from muscle_fenics.core.blocking import interruptible
 from muscle_fenics.signals.emg import EmgError, EmgProcessing, StreamingChain
 
 
@@ -43,51 +46,92 @@ def replay_feed(times: np.ndarray, samples: np.ndarray, mvc: float, p: EmgProces
     return feed
 
 
-def stream_feed(lines, mvc: float, p: EmgProcessing):
-    """t -> a(t) from ``time_s,value`` lines (an iterator of str); the sampling rate is taken
-    from the first two samples."""
-    state = {"chain": None, "last_t": None, "pending": [], "first": None, "line": 0,
-             "ended": False}
+WINDOW = 16
+"""Samples over which a stream's sampling rate is measured before its chain starts."""
+RATE_TOLERANCE = 0.01
+"""A stream's sample intervals may differ from its rate's period by this fraction."""
 
-    def parse(text: str):
-        state["line"] += 1
+
+class StreamFeed:
+    """t -> a(t) from ``time_s,value`` lines (an iterator of str): the sampling rate measured
+    over the first :data:`WINDOW` samples, which must be uniform, and every later interval
+    checked against it (the filters need a fixed rate); the wait for a line ends at a signal
+    (muscle_fenics/core/blocking.py). A stream that ends before its rate is known fails;
+    one that ends before the run holds its last activation, said in :attr:`warnings`."""
+
+    def __init__(self, lines, mvc: float, p: EmgProcessing):
+        self.lines, self.mvc, self.p = lines, mvc, p
+        self.chain = None
+        self.window: list[tuple[float, float]] = []
+        self.last_t = None
+        self.period = None
+        self.line = 0
+        self.ended = False
+        self.warnings: list[str] = []
+
+    def _parse(self, text: str):
+        self.line += 1
         parts = text.strip().split(",")
         try:
             t, v = float(parts[0]), float(parts[1])
         except (ValueError, IndexError):
-            raise StreamError(f"stream line {state['line']} ({text.strip()!r}) is not "
+            raise StreamError(f"stream line {self.line} ({text.strip()!r}) is not "
                               "time_s,value") from None
         if not (np.isfinite(t) and np.isfinite(v)):
-            raise StreamError(f"stream line {state['line']}: not finite")
-        if state["last_t"] is not None and t <= state["last_t"]:
-            raise StreamError(f"stream line {state['line']}: time {t} does not increase")
-        state["last_t"] = t
+            raise StreamError(f"stream line {self.line}: not finite")
+        if self.last_t is not None and t <= self.last_t:
+            raise StreamError(f"stream line {self.line}: time {t} does not increase")
+        if self.period is not None and abs(t - self.last_t - self.period) \
+                > RATE_TOLERANCE * self.period:
+            raise StreamError(f"stream line {self.line}: time {t} is {t - self.last_t:.6g} s "
+                              f"after the last sample; the stream runs at "
+                              f"{1 / self.period:.6g} Hz (a gap or jitter: the filters need "
+                              "a fixed rate)")
+        self.last_t = t
         return t, v
 
-    def feed(t: float) -> float:
-        while not state["ended"] and (state["last_t"] is None or state["last_t"] < t):
-            text = next(lines, None)
+    def _start(self) -> None:
+        t = np.array([w[0] for w in self.window])
+        dt = np.diff(t)
+        h = float(np.median(dt))
+        if np.ptp(dt) > RATE_TOLERANCE * h:
+            raise StreamError(f"the stream's first {len(t)} samples are not uniformly spaced "
+                              f"(intervals {dt.min():.6g} to {dt.max():.6g} s)")
+        try:
+            self.chain = StreamingChain(1.0 / h, self.mvc, self.p)
+        except EmgError as exc:
+            raise StreamError(str(exc)) from None
+        self.period = h
+        self.chain.push(np.array([w[1] for w in self.window]))
+
+    def __call__(self, t: float) -> float:
+        while not self.ended and (self.last_t is None or self.last_t < t):
+            with interruptible():
+                text = next(self.lines, None)
             if text is None:
-                state["ended"] = True
+                self.ended = True
+                if self.chain is None:
+                    raise StreamError(f"the stream ended after {len(self.window)} of the "
+                                      f"{WINDOW} samples its rate is measured over")
+                self.warnings.append(f"the EMG stream ended at t = {self.last_t:.6g} s, "
+                                     f"before t = {t:.6g} s: the activation was held at "
+                                     f"{self.chain.a:.4g} from there")
                 break
             if not text.strip() or text.lstrip().startswith("time"):
                 continue
-            ts, v = parse(text)
-            if state["chain"] is None:
-                if state["first"] is None:
-                    state["first"] = (ts, v)
-                    continue
-                fs = 1.0 / (ts - state["first"][0])
-                try:
-                    state["chain"] = StreamingChain(fs, mvc, p)
-                except EmgError as exc:
-                    raise StreamError(str(exc)) from None
-                state["chain"].push(np.array([state["first"][1], v]))
+            ts, v = self._parse(text)
+            if self.chain is None:
+                self.window.append((ts, v))
+                if len(self.window) == WINDOW:
+                    self._start()
                 continue
-            state["chain"].push(np.array([v]))
-        return 0.0 if state["chain"] is None else state["chain"].a
+            self.chain.push(np.array([v]))
+        return 0.0 if self.chain is None else self.chain.a
 
-    return feed
+
+def stream_feed(lines, mvc: float, p: EmgProcessing) -> StreamFeed:
+    """The feed of a ``time_s,value`` stream (:class:`StreamFeed`)."""
+    return StreamFeed(lines, mvc, p)
 
 
 class Pacer:
@@ -101,7 +145,8 @@ class Pacer:
     def wait_until(self, t: float) -> None:
         ahead = t - (time.perf_counter() - self.start)
         if ahead > 0:
-            time.sleep(ahead)
+            with interruptible():
+                time.sleep(ahead)
 
     def done(self, t: float) -> None:
         lag = time.perf_counter() - self.start - t

@@ -46,7 +46,28 @@ def read_sto(path: Path, key: str = "activation.file") -> tuple[list[str], np.nd
         raise StorageError(key, str(path), "holds a value that is not a number") from None
     if data.ndim != 2 or data.shape[1] != len(labels):
         raise StorageError(key, str(path), "rows must have one value per column label")
+    bad = np.argwhere(~np.isfinite(data))
+    if len(bad):
+        row, col = (int(v) for v in bad[0])
+        raise StorageError(key, str(path), f"data row {row + 1}, column {labels[col]!r}: "
+                           f"{data[row, col]} is not a finite number")
+    promised = _header_rows(lines[:end])
+    if promised is not None and promised != len(data):
+        raise StorageError(key, str(path), f"holds {len(data)} rows, its header says "
+                           f"nRows={promised} (the file is cut short or padded)")
     return labels, data
+
+
+def _header_rows(header: list[str]) -> int | None:
+    """nRows of the header (None: not given or not a number)."""
+    for line in header:
+        name, _, value = line.partition("=")
+        if name.strip().lower() == "nrows":
+            try:
+                return int(value.strip())
+            except ValueError:
+                return None
+    return None
 
 
 def write_sto(path: Path, name: str, labels: list[str], data: np.ndarray,
