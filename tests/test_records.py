@@ -3,7 +3,7 @@
 held at its ends, as documented: run with a warning in summary.json and on stderr); a file
 that holds fewer samples than its header says, a non-finite time or value, a stream whose
 rate cannot be measured or changes are refused with one line naming the file, row or line;
-a stream that stalls ends at SIGTERM with status ``interrupted``."""
+a stream that stalls ends at SIGTERM with status ``interrupted`` and is not resumed."""
 
 from __future__ import annotations
 
@@ -186,3 +186,11 @@ def test_a_stalled_stream_ends_at_sigterm(tmp_path):
     assert s["status"] == "interrupted" and "cannot be resumed" in s["message"], s["message"]
     print(f"SIGTERM to exit: {ended:.3f} s")
     assert ended < 5.0, ended
+    # its checkpoint says it ran live: a resume (which would run the offline chain on) is
+    # refused with one line
+    again = subprocess.run(cli_command(
+        "run", str(SCENES / "emg_bipennate.toml"), "--out", str(out), "--quiet", "--resume",
+        "--set", "solver.t_end=0.2", "--set", "activation.emg.mvc=0.9", "--set",
+        "output.fields_every=0"), capture_output=True, text=True, env=cli_env())
+    assert again.returncode == 2 and "was driven live" in again.stderr, again.stderr
+    assert again.stderr.count("\n") == 1
