@@ -11,6 +11,7 @@ summary with ``"status": "failed"`` and exits with status 1.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -61,6 +62,8 @@ def _parser() -> argparse.ArgumentParser:
     reg.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE")
     reg.add_argument("--quiet", action="store_true")
+    reg.add_argument("--overwrite", action="store_true",
+                     help="replace the outputs of an earlier run in --out (refused otherwise)")
     sub.add_parser("schema", help="print every scene key with its default (markdown)")
     plot = sub.add_parser("plot", help="draw a run's forces and deformed muscle into "
                           "RUN_DIR/plots/ (muscle_fenics/apps/plot.py)")
@@ -216,11 +219,7 @@ def _main(argv: list[str] | None) -> int:
             print(f"wrote {fig.path}")
         return 0
     if args.command == "bench":
-        from muscle_fenics.apps.bench import run_bench
-
-        run_bench(args.out, args.arch, args.quick, args.repeats, args.t_end)
-        print(f"wrote {args.out}/bench.json, bench.md, pareto.png")
-        return 0
+        return _bench(args)
     from muscle_fenics.config.scene import SceneError
     from muscle_fenics.discretise.discretisation import DiscretisationError
     from muscle_fenics.embedded.embedding import EmbeddingError
@@ -236,7 +235,58 @@ def _main(argv: list[str] | None) -> int:
         return _fail(f"{args.scene}: {exc}")
     if prepared is None:  # check, register and the wire are done
         return 0
-    return _run(args, *prepared)
+    try:
+        with _folder_locked(args, "run"):
+            return _run(args, *prepared)
+    except _Refused as exc:
+        return _fail(str(exc))
+
+
+@contextlib.contextmanager
+def _folder_locked(args, command: str):
+    """The output folder locked for ``command`` (muscle_fenics/run/lock.py), its policy checked
+    again under the lock (another command may have written it since the first check)."""
+    from mpi4py import MPI
+
+    from muscle_fenics.run.lock import FolderLock
+
+    lock = FolderLock(Path(args.out), MPI.COMM_WORLD)
+    why = lock.acquire(command)
+    if why:
+        raise _Refused(why)
+    try:
+        why = _output_folder_problem(str(args.out), getattr(args, "overwrite", False),
+                                     getattr(args, "resume", False))
+        if why:
+            raise _Refused(why)
+        yield
+    finally:
+        lock.release()
+
+
+def _bench(args) -> int:
+    """``bench``: the sweep into --out (a folder it may write, locked while it does)."""
+    from muscle_fenics.apps.bench import run_bench
+
+    if not 0 < args.t_end <= BENCH_MAX_T_END:
+        return _fail(f"--t-end = {args.t_end}: must be in (0, {BENCH_MAX_T_END}] s")
+    if args.repeats is not None and args.repeats < 1:
+        return _fail(f"--repeats = {args.repeats}: must be >= 1")
+    args.overwrite = True  # the sweep resumes and replaces its own files
+    why = _output_folder_problem(str(args.out))
+    if why:
+        return _fail(why)
+    try:
+        with _folder_locked(args, "bench"):
+            run_bench(args.out, args.arch, args.quick, args.repeats, args.t_end)
+    except _Refused as exc:
+        return _fail(str(exc))
+    print(f"wrote {args.out}/bench.json, bench.md, pareto.png")
+    return 0
+
+
+BENCH_MAX_T_END = 10.0
+"""s: the longest protocol ``bench --t-end`` runs (the sweep's 20 runs at 5 ms steps)."""
 
 
 def _prepare(args):
@@ -251,12 +301,13 @@ def _prepare(args):
         run = args.command == "run"
         if run and args.resume and args.overwrite:
             raise _Refused("--resume and --overwrite exclude each other")
-        why = _output_folder_problem(args.out, not run or args.overwrite, run and args.resume)
+        why = _output_folder_problem(args.out, args.overwrite, run and args.resume)
         if why:
             raise _Refused(why)
         args.out = Path(args.out)
     if args.command == "register":
-        _register(args, scene)
+        with _folder_locked(args, "register"):
+            _register(args, scene)
         return None
     p = plan(scene)
     cost = _check_budget(args, p)
@@ -264,7 +315,8 @@ def _prepare(args):
         _check(args, p, cost)
         return None
     if scene.model.kind == ModelKind.WIRE:
-        _wire(args, p)
+        with _folder_locked(args, "run"):
+            _wire(args, p)
         return None
     if args.tolerance is not None:
         scene = _auto_resolution(args)

@@ -1,0 +1,94 @@
+"""One command writes into an output folder at a time (muscle_fenics/run/lock.py): a second
+run, an --overwrite of a running folder and a register into a finished run's folder are
+refused with one line; a lock left by a killed process is stale and taken over; bench's
+folder and protocol length are checked like run's."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+from conftest import SCENES, cli_command, cli_env
+
+pytestmark = pytest.mark.skip_in_parallel
+LONG = ["--set", "solver.t_end=60.0", "--set", "solver.dt=0.005", "--set",
+        "output.fields_every=0", "--set", "activation.constant=0.1"]  # minutes of stepping
+
+
+def _start(out):
+    proc = subprocess.Popen(cli_command("run", str(SCENES / "parallel.toml"), "--out",
+                                        str(out), "--quiet", *LONG),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=cli_env())
+    deadline = time.monotonic() + 240
+    while not (out / "forces.csv").exists():  # locked and stepping
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    return proc
+
+
+def test_a_folder_in_use_is_refused_and_released_after(tmp_path):
+    out = tmp_path / "o"
+    first = _start(out)
+    try:
+        holder = json.loads((out / ".muscle-fenics.lock").read_text())
+        assert holder["pid"] == first.pid and holder["command"] == "run"
+        for extra in ([], ["--overwrite"], ["--resume"]):
+            second = subprocess.run(cli_command(
+                "run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet", *LONG,
+                *extra), capture_output=True, text=True, env=cli_env())
+            assert second.returncode == 2, (extra, second.stderr)
+            assert f"is in use by process {first.pid}" in second.stderr or (
+                extra == [] and "holds the outputs" in second.stderr), second.stderr
+            assert second.stderr.count("\n") == 1
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=120)
+    assert first.returncode == 130
+    assert not (out / ".muscle-fenics.lock").exists()  # released on exit
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted"  # the first run's outputs are its own
+
+
+def test_a_lock_left_by_a_killed_run_is_stale(tmp_path):
+    out = tmp_path / "o"
+    first = _start(out)
+    os.kill(first.pid, signal.SIGKILL)
+    first.communicate(timeout=60)
+    assert (out / ".muscle-fenics.lock").exists()  # left behind, but no longer held
+    again = subprocess.run(cli_command(
+        "run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet", "--overwrite",
+        "--set", "solver.t_end=0.01"), capture_output=True, text=True, env=cli_env())
+    assert again.returncode == 0, again.stderr
+    assert not (out / ".muscle-fenics.lock").exists()
+
+
+def test_register_into_a_finished_runs_folder_needs_overwrite(tmp_path, capsys):
+    from muscle_fenics.apps.cli import main
+
+    out = tmp_path / "o"
+    assert main(["run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet",
+                 "--set", "solver.t_end=0.01"]) == 0
+    capsys.readouterr()
+    assert main(["register", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet",
+                 "--target", "whatever.stl"]) == 2
+    err = capsys.readouterr().err
+    assert "holds the outputs of an earlier run" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--out", "/proc/x"], "--out /proc/x"),
+    (["--out", "{tmp}/b", "--t-end", "-1"], "--t-end = -1.0: must be in (0, 10.0] s"),
+    (["--out", "{tmp}/b", "--repeats", "0"], "--repeats = 0: must be >= 1"),
+])
+def test_bench_refuses_a_bad_folder_or_protocol_in_one_line(args, expected, tmp_path, capsys):
+    from muscle_fenics.apps.cli import main
+
+    status = main(["bench", *[a.format(tmp=tmp_path) for a in args]])
+    err = capsys.readouterr().err
+    assert status == 2 and expected in err and err.count("\n") == 1, err
+    assert "Traceback" not in err
