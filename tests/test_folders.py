@@ -1,7 +1,9 @@
-"""One command writes into an output folder at a time (muscle_fenics/run/lock.py): a second
+"""Output folders. One command writes into a folder at a time (muscle_fenics/run/lock.py): a second
 run, an --overwrite of a running folder and a register into a finished run's folder are
 refused with one line; a lock left by a killed process is stale and taken over; bench's
-folder and protocol length are checked like run's."""
+folder and protocol length are checked like run's. A write error (a full disk) ends the run
+with one line naming the file and the errno, a summary, no temporary file and complete
+indexes (muscle_fenics/core/files.py)."""
 
 from __future__ import annotations
 
@@ -92,3 +94,69 @@ def test_bench_refuses_a_bad_folder_or_protocol_in_one_line(args, expected, tmp_
     err = capsys.readouterr().err
     assert status == 2 and expected in err and err.count("\n") == 1, err
     assert "Traceback" not in err
+
+
+def _summary_and_leftovers(out):
+    s = json.loads((out / "summary.json").read_text())
+    return s, sorted(p.name for p in out.rglob("*.tmp"))
+
+
+def test_a_write_error_ends_the_run_naming_the_file_on_every_rank(tmp_path, monkeypatch):
+    """forces.csv refusing a row (the disk full at step 5): status failed, one message naming
+    the file and the errno, the summary written, no temporary file left."""
+    import errno as errno_codes
+
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.run.output import RowsWriter
+
+    original = RowsWriter._append
+    calls = {"n": 0}
+
+    def full_disk(self, values):
+        calls["n"] += 1
+        if calls["n"] > 5 and self.path.name == "forces.csv":
+            raise OSError(errno_codes.ENOSPC, "No space left on device")
+        original(self, values)
+
+    monkeypatch.setattr(RowsWriter, "_append", full_disk)
+    out = tmp_path / "o"
+    summary = build(load_scene(SCENES / "parallel.toml", ["solver.t_end=0.05"])).run(
+        out, progress=False)
+    assert summary["status"] == "failed"
+    assert summary["message"] == (f"{out / 'forces.csv'}: No space left on device "
+                                  "(errno 28 ENOSPC)"), summary["message"]
+    s, leftovers = _summary_and_leftovers(out)
+    assert s["status"] == "failed" and leftovers == []
+    assert len((out / "forces.csv").read_text().splitlines()) == 1 + 5
+
+
+def test_a_full_disk_ends_the_run_with_a_summary_and_complete_indexes(tmp_path):
+    """A real full disk (a 400 kB tmpfs; skipped where it cannot be mounted): exit 1 with one
+    line naming the file and ENOSPC, summary.json says failed, no .tmp left, and every step
+    the series' indexes name is readable."""
+    import shutil
+
+    from conftest import assert_meshio_reads_the_series
+
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    if shutil.which("mount") is None or subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(mount)],
+            capture_output=True).returncode != 0:
+        pytest.skip("no tmpfs can be mounted here")
+    try:
+        out = mount / "o"
+        proc = subprocess.run(cli_command(
+            "run", str(SCENES / "pennate.toml"), "--out", str(out), "--quiet", "--set",
+            "solver.t_end=1.0", "--set", "output.fields_every=1"), capture_output=True,
+            text=True, env=cli_env(), timeout=600)
+        assert proc.returncode == 1, proc.stderr
+        lines = [line for line in proc.stderr.splitlines() if "INFO" not in line]
+        assert len(lines) == 1 and "ENOSPC" in lines[0] and str(out) in lines[0], lines
+        s, leftovers = _summary_and_leftovers(out)
+        assert s["status"] == "failed" and "ENOSPC" in s["message"] and leftovers == []
+        shutil.copytree(out, tmp_path / "copy")  # read where there is room
+        assert assert_meshio_reads_the_series(tmp_path / "copy", tmp_path / "elsewhere") > 0
+    finally:
+        subprocess.run(["umount", str(mount)], capture_output=True)

@@ -433,6 +433,7 @@ def _live_feed(args, scene):
 
 def _run(args, sim, feed) -> int:
     """``run``: step the simulation, report, exit 0 / 1 (failed) / 130, 143 (interrupted)."""
+    from muscle_fenics.core.files import OutputError
     from muscle_fenics.run.checkpoint import CheckpointError
 
     def warn(warnings):
@@ -445,7 +446,7 @@ def _run(args, sim, feed) -> int:
     try:
         summary = sim.run(args.out, progress=not args.quiet, feed=feed,
                           realtime=args.realtime, resume=args.resume)
-    except CheckpointError as exc:
+    except (CheckpointError, OutputError) as exc:
         return _fail(str(exc))
     warn(sim.warnings[before:])  # those of the run itself (a stream that ended early)
     if sim.comm.rank == 0 and not args.quiet:

@@ -27,6 +27,7 @@ from muscle_fenics.config.describe import Plan
 from muscle_fenics.config.describe import plan as describe_plan
 from muscle_fenics.config.scene import Scene, SceneError
 from muscle_fenics.core import petsc as mp
+from muscle_fenics.core.files import OutputError, collectively
 from muscle_fenics.core.options import ModelKind, PressureUpdate, Scheme
 from muscle_fenics.discretise.discretisation import Discretisation, DiscretisationError, discretise
 from muscle_fenics.embedded import ghost
@@ -55,6 +56,7 @@ from muscle_fenics.run.output import (
     FieldsWriter,
     ForcesWriter,
     RowsWriter,
+    reserve_summary,
     write_summary,
 )
 from muscle_fenics.run.summary import FiberSummary, GridSetup, RunSummary, SolverStats
@@ -120,6 +122,8 @@ class Simulation:
                 out.mkdir(parents=True, exist_ok=True)
                 clear_outputs(out)
             comm.barrier()
+        collectively(comm, lambda: reserve_summary(out / "summary.json", comm, p.source),
+                     out / "summary.json")
         observers, log, pacer = self._observers(out, times, at, feed, realtime,
                                                 progress and comm.rank == 0 and not realtime)
         stop = Interrupts()
@@ -159,7 +163,12 @@ class Simulation:
                 float(times[min(log.rows, n_target)]), p.dt,
                 log.rows / wall if wall > 0 else 0.0),
             resumed_at_s=at.t if at else None).to_dict()
-        write_summary(out / "summary.json", summary, comm)
+        try:
+            collectively(comm, lambda: write_summary(out / "summary.json", summary, comm),
+                         out / "summary.json")
+        except OutputError as exc:  # the run's status, said where it still can be
+            summary["status"] = "failed"
+            summary["message"] = f"{summary['message']}; the summary cannot be written: {exc}"
         stop.restore()  # a signal from here on no longer lands inside the outputs
         if outcome.error is not None and os.environ.get("MUSCLE_FENICS_DEBUG"):
             raise outcome.error

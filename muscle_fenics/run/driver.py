@@ -25,6 +25,7 @@ import numpy as np
 from mpi4py import MPI
 
 from muscle_fenics.core import blocking
+from muscle_fenics.core.files import OutputError
 from muscle_fenics.stepping.report import StepFailure, StepReport
 
 
@@ -103,7 +104,19 @@ class Interrupts:
 def drive(stepper: Stepping, times: np.ndarray, start: int, observers: list[Observer],
           interrupts: Interrupts | None, comm, resumed: bool = False) -> Outcome:
     """Advance over ``times`` from grid step ``start`` (see the module docstring);
-    ``interrupts`` None: signals are not looked at."""
+    ``interrupts`` None: signals are not looked at. Every observer is closed, whatever
+    happened; a close that fails (an output that cannot be written) fails the run."""
+    outcome = _advance(stepper, times, start, observers, interrupts, comm, resumed)
+    for o in observers:
+        try:
+            o.close()
+        except OutputError as exc:
+            if outcome.status != "failed":
+                outcome = Outcome("failed", str(exc), outcome.k, error=exc)
+    return outcome
+
+
+def _advance(stepper, times, start, observers, interrupts, comm, resumed) -> Outcome:
     k = start
     n = len(times) - 1
     try:
@@ -127,10 +140,7 @@ def drive(stepper: Stepping, times: np.ndarray, start: int, observers: list[Obse
         for o in observers:
             o.interrupted(k)
         return Outcome("interrupted", "", k, signal.Signals(exc.signum).name)
-    except (StepFailure, InputFailure) as exc:
+    except (StepFailure, InputFailure, OutputError) as exc:
         return Outcome("failed", str(exc), k)
     except Exception as exc:  # the run must end with a summary whatever went wrong
         return Outcome("failed", f"{type(exc).__name__}: {exc}", k, error=exc)
-    finally:
-        for o in observers:
-            o.close()

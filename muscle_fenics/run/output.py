@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from muscle_fenics.core.files import OutputError, collectively, write_atomically
 from muscle_fenics.run.series import SeriesWriter
 
 FORCE_COLUMNS = (
@@ -56,37 +57,39 @@ class RowsWriter:
     def __init__(self, path: Path, columns: tuple[str, ...], comm,
                  resume_rows: int | None = None):
         self.rank = comm.rank
+        self.comm = comm
         self.path = Path(path)
         self.columns = columns
         self.kept: list[str] = []
         self.file = None
+        collectively(comm, lambda: self._open(resume_rows), self.path)
+
+    def _open(self, resume_rows: int | None) -> None:
         if self.rank != 0:
             return
-        header = ",".join(columns)
-        if resume_rows is not None:
+        header = ",".join(self.columns)
+        if resume_rows is not None:  # checkpoint.load checked that the rows are there
             lines = self.path.read_text().splitlines()
-            if not lines or lines[0] != header or len(lines) - 1 < resume_rows:
-                raise ValueError(f"{self.path} does not hold the {resume_rows} rows of the "
-                                 "checkpoint")
             self.kept = lines[1: 1 + resume_rows]
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text("\n".join([header, *self.kept]) + "\n")
-        tmp.replace(self.path)
+        write_atomically(self.path, "\n".join([header, *self.kept]) + "\n")
         self.file = open(self.path, "a")
 
     def row(self, values: dict) -> None:
-        if not self.file:
-            return
+        """Append a row (collective: a failed write ends the run on every rank)."""
         for key in self.columns:
             if isinstance(values[key], float) and not math.isfinite(values[key]):
                 raise ValueError(f"refusing to write a non-finite {key} = {values[key]}")
-        self.file.write(",".join(_fmt(values[k]) for k in self.columns) + "\n")
-        self.file.flush()
+        collectively(self.comm, lambda: self._append(values), self.path)
+
+    def _append(self, values: dict) -> None:
+        if self.file:
+            self.file.write(",".join(_fmt(values[k]) for k in self.columns) + "\n")
+            self.file.flush()
 
     def close(self) -> None:
         if self.file:
-            self.file.close()
-            self.file = None
+            file, self.file = self.file, None
+            file.close()
 
 
 class ForcesWriter(RowsWriter):
@@ -106,13 +109,18 @@ class ForcesWriter(RowsWriter):
             self.rows.append([float(values[k]) for _, k in STO_COLUMNS])
 
     def close(self) -> None:
-        if self.file:
-            super().close()
-            from muscle_fenics.signals.opensim import write_sto
+        """forces.csv closed, forces.sto written (collective)."""
+        from muscle_fenics.signals.opensim import write_sto
 
-            write_sto(self.path.with_suffix(".sto"), "muscle_fenics tendon force",
-                      [label for label, _ in STO_COLUMNS], np.array(self.rows).reshape(-1, 4),
-                      "units: s, N; activation in [0, 1]")
+        def finish():
+            if self.file:
+                super(ForcesWriter, self).close()
+                write_sto(self.path.with_suffix(".sto"), "muscle_fenics tendon force",
+                          [label for label, _ in STO_COLUMNS],
+                          np.array(self.rows).reshape(-1, 4),
+                          "units: s, N; activation in [0, 1]")
+
+        collectively(self.comm, finish, self.path.with_suffix(".sto"))
 
 
 def _fmt(v) -> str:
@@ -127,9 +135,29 @@ def write_summary(path: Path, summary: dict, comm) -> None:
         clean = _finite(summary, "", bad)
         if bad:
             clean["non_finite"] = bad
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(clean, indent=2, sort_keys=True, allow_nan=False) + "\n")
-        tmp.replace(path)
+        text = json.dumps(clean, indent=2, sort_keys=True, allow_nan=False) + "\n"
+        try:
+            write_atomically(path, text)
+        except OutputError:  # no room for a second copy: over the reserved one, in place
+            if not path.exists() or path.stat().st_size < len(text.encode()):
+                raise
+            with open(path, "r+") as f:
+                f.write(text)
+                f.truncate()
+
+
+SUMMARY_RESERVE = 65536
+"""Bytes summary.json holds while the run goes (a provisional summary padded with spaces),
+so that the final one fits where the disk has filled meanwhile."""
+
+
+def reserve_summary(path: Path, comm, scene: str) -> None:
+    """A provisional summary.json (status ``running``) of :data:`SUMMARY_RESERVE` bytes."""
+    if comm.rank == 0:
+        text = json.dumps({"status": "running", "scene": scene,
+                           "message": "the run is going (or ended without a summary: killed)"},
+                          indent=2)
+        write_atomically(path, text + " " * max(SUMMARY_RESERVE - len(text) - 1, 0) + "\n")
 
 
 def _finite(value, key: str, bad: list):

@@ -23,6 +23,8 @@ removes the files of later steps and appends from there.
 
 from __future__ import annotations
 
+import errno
+import os
 import re
 import shutil
 import xml.etree.ElementTree as ET
@@ -31,6 +33,8 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+
+from muscle_fenics.core.files import OutputError, collectively, write_atomically
 
 TOPOLOGY = {"hexahedron": ("Hexahedron", 8), "tetra": ("Tetrahedron", 4),
             "triangle": ("Triangle", 3), "line": ("Polyline", 2)}
@@ -88,25 +92,46 @@ def _write_h5(path: Path, comm, arrays: list[tuple[str, np.ndarray, str]]) -> li
         blocks.append((name, local, kind, rows, before))
     items = [Item(path.name, name, (rows, *local.shape[1:]), kind)
              for name, local, kind, rows, _ in blocks]
-    if comm.size == 1:
-        with h5py.File(path, "w") as f:
-            for name, local, _, _, _ in blocks:
-                f.create_dataset(name, data=local)
-    elif h5py.get_config().mpi:
-        with h5py.File(path, "w", driver="mpio", comm=comm) as f:
-            for (name, local, kind, _, before), item in zip(blocks, items, strict=True):
-                d = f.create_dataset(name, item.shape, dtype=_DTYPES[kind][1])
-                if len(local):
-                    d[before:before + len(local)] = local
-    else:
-        gathered = [comm.gather(local, root=0) for _, local, _, _, _ in blocks]
-        if comm.rank == 0:
+    def write():
+        room(path, sum(local.nbytes for _, local, _, _, _ in blocks) * (
+            comm.size if comm.size > 1 and not h5py.get_config().mpi else 1))
+        if comm.size == 1:
+            with h5py.File(path, "w") as f:
+                for name, local, _, _, _ in blocks:
+                    f.create_dataset(name, data=local)
+        elif h5py.get_config().mpi:
+            with h5py.File(path, "w", driver="mpio", comm=comm) as f:
+                for (name, local, kind, _, before), item in zip(blocks, items, strict=True):
+                    d = f.create_dataset(name, item.shape, dtype=_DTYPES[kind][1])
+                    if len(local):
+                        d[before:before + len(local)] = local
+        elif comm.rank == 0:
             with h5py.File(path, "w") as f:
                 for (name, local, *_), parts in zip(blocks, gathered, strict=True):
                     f.create_dataset(name, data=np.concatenate(parts).reshape(
                         (-1, *local.shape[1:])))
-    comm.barrier()  # the file is complete and closed before the index names it
+
+    gathered = None
+    if comm.size > 1 and not h5py.get_config().mpi:
+        gathered = [comm.gather(local, root=0) for _, local, _, _, _ in blocks]
+    # the file is complete and closed before the index names it; a failed write is every
+    # rank's error (the collective is the barrier)
+    collectively(comm, write, path)
     return items
+
+
+H5_OVERHEAD = 65536
+"""Bytes an HDF5 step file needs beyond its arrays (headers, B-trees; measured: ≈ 6 kB)."""
+
+
+def room(path: Path, nbytes: int) -> None:
+    """Refuse (ENOSPC, before HDF5 starts) a file of ``nbytes`` where the disk has not the
+    room: HDF5 left by a failed write can crash the interpreter at exit (measured: a
+    segmentation fault after ENOSPC inside a step file)."""
+    need = int(1.1 * nbytes) + H5_OVERHEAD
+    if shutil.disk_usage(path.parent).free < need:
+        raise OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} (a step file needs "
+                      f"{need} bytes)", str(path))
 
 
 class SeriesWriter:
@@ -171,7 +196,11 @@ class SeriesWriter:
                           [(name, a, "f") for name, _, a in named])
         self.steps.append(Step(float(t), tuple((name, center, it) for (name, center, _), it
                                                in zip(named, items, strict=True))))
-        self._write_index()
+        try:
+            collectively(self.comm, self._write_index, self.path)
+        except OutputError:
+            self.steps.pop()  # the index still names only the steps before it
+            raise
 
     def _write_index(self) -> None:
         """Rewrite the index (rank 0): the steps' XML is rendered once each and kept, so a
@@ -195,15 +224,13 @@ class SeriesWriter:
         grids = self._rendered or [  # the mesh alone, until the first step
             f'<Grid Name="mesh" GridType="Uniform">{self._mesh_xml}</Grid>\n']
         names = ",".join(n for n, _, _ in self.static)
-        tmp = self.path.with_name(self.path.name + ".tmp")
         # the Information sits beside the collection: meshio takes every child of the
         # collection for a step
-        tmp.write_text('<?xml version="1.0"?>\n<Xdmf Version="3.0"><Domain>\n'
-                       f'<Information Name="{STATIC}" Value="{names}"/>\n'
-                       f'<Grid Name="{self.path.stem}" GridType="Collection" '
-                       f'CollectionType="Temporal">\n'
-                       + "".join(grids) + "</Grid></Domain></Xdmf>\n")
-        tmp.replace(self.path)
+        write_atomically(self.path, '<?xml version="1.0"?>\n<Xdmf Version="3.0"><Domain>\n'
+                         f'<Information Name="{STATIC}" Value="{names}"/>\n'
+                         f'<Grid Name="{self.path.stem}" GridType="Collection" '
+                         f'CollectionType="Temporal">\n'
+                         + "".join(grids) + "</Grid></Domain></Xdmf>\n")
 
     def close(self) -> None:
         """Collective: after it, every rank sees the whole series (rank 0's last index

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from muscle_fenics.core.files import write_atomically
+
 
 class StorageError(ValueError):
     """An unreadable storage file; ``key`` is the scene key that named it."""
@@ -80,4 +82,4 @@ def write_sto(path: Path, name: str, labels: list[str], data: np.ndarray,
         head.append(comment)
     lines = [*head, "endheader", "\t".join(labels)]
     lines += ["\t".join(f"{v:.10g}" for v in row) for row in data]
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_atomically(Path(path), "\n".join(lines) + "\n")
