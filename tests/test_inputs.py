@@ -112,3 +112,18 @@ def test_the_memory_estimate_is_within_a_factor_of_the_measured_peaks():
     for (scene, sets), mb in measured_MB:
         e = estimate(plan(load_scene(SCENES / f"{scene}.toml", sets)))
         assert 0.9 * mb <= e.memory_bytes / 1e6 <= 1.3 * mb, (scene, sets, e)
+
+
+def test_triangles_sharing_a_corner_cross_when_one_passes_through_the_other():
+    """A fan of two triangles around a shared corner: apart they do not cross; folded so that
+    the second's far edge passes through the first, they do (a corner pushed through a
+    face, which the vertex-disjoint test alone misses)."""
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0],   # T0 in z = 0
+                  [0.6, 0.2, 1.0], [0.2, 0.6, 1.0]])                  # T1's far edge, above
+    t = np.array([[0, 1, 2], [0, 3, 4]])
+    assert len(crossing_triangles(v, t)) == 0
+    v[3, 2] = v[4, 2] = -1.0  # below: still apart (the far edge stays off T0's plane)
+    assert len(crossing_triangles(v, t)) == 0
+    v[3] = [0.5, 0.2, -0.5]
+    v[4] = [0.2, 0.5, 0.5]  # the far edge pierces T0 at (0.35, 0.35, 0)
+    assert crossing_triangles(v, t).tolist() == [[0, 1]]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from pathlib import Path
 
@@ -233,6 +234,10 @@ def _main(argv: list[str] | None) -> int:
         return _fail(f"{args.scene}: {exc}")
     except (SurfaceError, EmbeddingError, DiscretisationError) as exc:
         return _fail(f"{args.scene}: {exc}")
+    except ValueError as exc:  # a check that names no key yet: one line, not a traceback
+        if os.environ.get("MUSCLE_FENICS_DEBUG"):
+            raise
+        return _fail(f"{args.scene}: the models cannot be built ({type(exc).__name__}: {exc})")
     if prepared is None:  # check, register and the wire are done
         return 0
     try:
@@ -313,6 +318,12 @@ def _prepare(args):
     cost = _check_budget(args, p)
     if args.command == "check":
         _check(args, p, cost)
+        if scene.model.kind != ModelKind.WIRE:  # what run builds before its first step
+            from muscle_fenics.apps.simulation import build
+
+            sim = build(scene, plan=p)
+            print(f"built: {', '.join(sim.models)}; {sim.n_dofs} dofs "
+                  f"({sim.setup_s:.2f} s)")
         return None
     if scene.model.kind == ModelKind.WIRE:
         with _folder_locked(args, "run"):

@@ -203,10 +203,10 @@ def mesh_cells(mesh, cell_type: str, name: str) -> tuple[np.ndarray, np.ndarray]
 
 
 def crossing_triangles(v: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Pairs (k, 2) of triangles that cross each other without sharing a vertex: an edge of
-    one passes through the interior of the other (Möller–Trumbore on the segment, strict
-    inequalities with a relative tolerance of 1e-9, so touching is not crossing). Candidate
-    pairs: centroids closer than the sum of the two triangles' circumradii (a k-d tree), then
+    """Pairs (k, 2) of triangles that cross each other: an edge of one passes through the
+    interior of the other (for triangles sharing a corner: the edge opposite it;
+    Möller–Trumbore on the segment, strict inequalities with a relative tolerance of 1e-9, so
+    touching is not crossing). Candidate pairs: centroids closer than the sum of the two triangles' circumradii (a k-d tree), then
     overlapping bounding boxes. Coplanar overlaps are not detected."""
     from scipy.spatial import cKDTree
 
@@ -225,19 +225,26 @@ def crossing_triangles(v: np.ndarray, t: np.ndarray) -> np.ndarray:
     lo, hi = tri.min(axis=1), tri.max(axis=1)
     a, b = pairs[:, 0], pairs[:, 1]
     pairs = pairs[np.all((lo[a] <= hi[b]) & (lo[b] <= hi[a]), axis=1)]
-    share = (t[pairs[:, 0]][:, :, None] == t[pairs[:, 1]][:, None, :]).any(axis=(1, 2))
-    pairs = pairs[~share]
-    if len(pairs) == 0:
-        return pairs.reshape(0, 2)
+    same = t[pairs[:, 0]][:, :, None] == t[pairs[:, 1]][:, None, :]  # (pairs, 3, 3)
+    shared = same.any(axis=2).sum(axis=1)
     scale = float(np.ptp(v, axis=0).max())
-    hit = np.zeros(len(pairs), dtype=bool)
+    apart = pairs[shared == 0]
+    hit = np.zeros(len(apart), dtype=bool)
     for first, second in ((0, 1), (1, 0)):
-        T = tri[pairs[:, second]]
+        T = tri[apart[:, second]]
         for i, j in ((0, 1), (1, 2), (2, 0)):
-            p = tri[pairs[:, first], i]
-            q = tri[pairs[:, first], j]
-            hit |= _segment_crosses(p, q, T, scale)
-    return pairs[hit]
+            hit |= _segment_crosses(tri[apart[:, first], i], tri[apart[:, first], j], T, scale)
+    # sharing one vertex, two triangles (not coplanar) cross only if the edge of one opposite
+    # the shared vertex passes through the other (a corner pushed through a face)
+    corner = shared == 1
+    touching, at = pairs[corner], same[corner]
+    hit_corner = np.zeros(len(touching), dtype=bool)
+    for first, second, axis in ((0, 1, 2), (1, 0, 1)):
+        k = np.argmax(at.any(axis=axis), axis=1)  # the shared corner's place in ``first``
+        p = tri[touching[:, first], (k + 1) % 3]
+        q = tri[touching[:, first], (k + 2) % 3]
+        hit_corner |= _segment_crosses(p, q, tri[touching[:, second]], scale)
+    return np.concatenate([apart[hit], touching[hit_corner]]).reshape(-1, 2)
 
 
 def _segment_crosses(p, q, T, scale, tol=1e-9):
