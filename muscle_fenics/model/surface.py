@@ -207,7 +207,8 @@ def crossing_triangles(v: np.ndarray, t: np.ndarray) -> np.ndarray:
     interior of the other (for triangles sharing a corner: the edge opposite it;
     Möller–Trumbore on the segment, strict inequalities with a relative tolerance of 1e-9, so
     touching is not crossing). Candidate pairs: centroids closer than the sum of the two
-    triangles' circumradii (a k-d tree), then overlapping bounding boxes. Coplanar overlaps are not detected."""
+    triangles' circumradii (a k-d tree), then overlapping bounding boxes. Coplanar overlaps
+    are not detected."""
     from scipy.spatial import cKDTree
 
     tri = v[t]
