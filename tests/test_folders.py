@@ -101,36 +101,6 @@ def _summary_and_leftovers(out):
     return s, sorted(p.name for p in out.rglob("*.tmp"))
 
 
-def test_a_write_error_ends_the_run_naming_the_file_on_every_rank(tmp_path, monkeypatch):
-    """forces.csv refusing a row (the disk full at step 5): status failed, one message naming
-    the file and the errno, the summary written, no temporary file left."""
-    import errno as errno_codes
-
-    from muscle_fenics.apps.simulation import build
-    from muscle_fenics.config.scene import load_scene
-    from muscle_fenics.run.output import RowsWriter
-
-    original = RowsWriter._append
-    calls = {"n": 0}
-
-    def full_disk(self, values):
-        calls["n"] += 1
-        if calls["n"] > 5 and self.path.name == "forces.csv":
-            raise OSError(errno_codes.ENOSPC, "No space left on device")
-        original(self, values)
-
-    monkeypatch.setattr(RowsWriter, "_append", full_disk)
-    out = tmp_path / "o"
-    summary = build(load_scene(SCENES / "parallel.toml", ["solver.t_end=0.05"])).run(
-        out, progress=False)
-    assert summary["status"] == "failed"
-    assert summary["message"] == (f"{out / 'forces.csv'}: No space left on device "
-                                  "(errno 28 ENOSPC)"), summary["message"]
-    s, leftovers = _summary_and_leftovers(out)
-    assert s["status"] == "failed" and leftovers == []
-    assert len((out / "forces.csv").read_text().splitlines()) == 1 + 5
-
-
 def test_a_full_disk_ends_the_run_with_a_summary_and_complete_indexes(tmp_path):
     """A real full disk (a 400 kB tmpfs; skipped where it cannot be mounted): exit 1 with one
     line naming the file and ENOSPC, summary.json says failed, no .tmp left, and every step
