@@ -17,9 +17,9 @@ STAMP := $(VENV)/.setup-done
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 APT_PACKAGES := python3-dolfinx-real python3-petsc4py python3-ufl python3-gmsh python3-meshio python3-numba \
 	python3-mpi4py python3-scipy python3-matplotlib python3-tqdm python3-pytest python3-pytest-xdist \
-	python3-h5py python3-h5py-mpi python3-venv \
+	python3-h5py python3-h5py-mpi python3-hypothesis python3-venv \
 	python3-setuptools python3-wheel openmpi-bin
-STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, h5py, h5py._debian_h5py_mpi, numba, mpi4py, scipy, matplotlib, tqdm, pytest, xdist, setuptools
+STACK_CHECK := import dolfinx, petsc4py, ufl, basix, gmsh, meshio, h5py, h5py._debian_h5py_mpi, numba, mpi4py, scipy, matplotlib, tqdm, pytest, xdist, hypothesis, setuptools
 RUFF := ruff==0.8.4
 EZC3D := ezc3d==1.7.2
 MPIRUN := mpirun --allow-run-as-root --oversubscribe -n 2
