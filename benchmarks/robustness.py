@@ -16,6 +16,10 @@
    to the last written step, forces.csv rows, summary.json saying ``interrupted`` for the
    first two), exit 130 / 143 / −9, and ``--resume`` must finish it with the forces of an
    uninterrupted run to 1e-12 relative.
+   The newer inputs and paths (:func:`edge_cases`): EMG keys at their bounds, records that do
+   not cover the run, cut C3D and .sto files, streams that cannot be measured, damaged
+   checkpoints (also on 2 ranks, the last rank's file), a register into a finished run's
+   folder, bench's folder and protocol.
 3. **Checkpoint cost**: the same run (1 000 steps) with ``output.checkpoint_every`` 0 and
    100, three repeats each, medians.
 
@@ -55,7 +59,12 @@ class Case:
     files: dict | None = None
     """name -> bytes written into the case's folder before the run ({dir} in args)."""
     folder: str = "fresh"
-    """fresh | file (--out is a file) | old_run (--out holds a finished run)."""
+    """fresh | file (--out is a file) | old_run (--out holds a finished run) | checkpointed
+    (--out holds a finished run with checkpoints, on ``ranks`` ranks)."""
+    stdin: str = ""
+    """What the command reads on standard input (--stream)."""
+    damage: str = ""
+    """What is broken in a checkpointed folder before the command (see :func:`_damage`)."""
 
 
 @dataclass
@@ -198,7 +207,104 @@ def file_cases() -> list[Case]:
         "budget above --max-memory", "activation CSV NaN", "surface scale 1e200",
         "tendon_length 0 with springs")]
     cases += [Case(c.name + " (2 ranks)", c.args, 2, c.files, c.folder) for c in mpi]
+    return cases + edge_cases()
+
+
+def _emg_record(t0: float, duration: float, fs: float = 2000.0) -> bytes:
+    t = t0 + np.arange(int(duration * fs)) / fs
+    x = np.sin(2 * np.pi * 90 * t) * 0.3
+    return ("time_s,ch\n" + "".join(f"{a!r},{b!r}\n" for a, b in zip(t, x, strict=True))
+            ).encode()
+
+
+def _c3d_cut() -> bytes:
+    import ezc3d
+
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100]
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [2000]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = ("RF",)
+    c["data"]["points"] = np.zeros((4, 0, 60))
+    c["data"]["analogs"] = np.random.default_rng(0).standard_normal((1, 1, 1200))
+    with tempfile.TemporaryDirectory() as d:
+        c.write(str(Path(d) / "w.c3d"))
+        data = (Path(d) / "w.c3d").read_bytes()
+    return data[: len(data) // 2]
+
+
+def edge_cases() -> list[Case]:
+    """The newer inputs and paths: EMG keys at their bounds, records that do not cover the
+    run, streams, damaged checkpoints, live resumes, shared folders, bench."""
+    emg = str(SCENES / "emg_bipennate.toml")
+    par = str(SCENES / "parallel.toml")
+    stream = ["run", emg, "--stream", "--set", "solver.t_end=0.05", "--set",
+              "activation.emg.mvc=0.9", "--set", "output.fields_every=0"]
+    record = ["run", par, *SHORT, "--set", 'activation.emg={file="{dir}/e.csv", mvc=1.0}']
+    sto = ("excitations\nversion=1\nnRows=3\nendheader\ntime\trf\n0\t0.1\n{t}\t0.2\n"
+           "0.2\t{a}\n")
+    cases = [Case(f"activation.emg.{k}", ["run", emg, *SHORT, "--set",
+                                          f"activation.emg.{k}", *extra])
+             for k, extra in (("lowpass=1e-300", []), ("band=[1e-300, 2e-300]", []),
+                              ("rate=1e12", ["--set", 'activation.emg.dynamics="buchanan"']),
+                              ("rate=1e-300", ["--set", 'activation.emg.dynamics="buchanan"']),
+                              ("delay=1e9", ["--set", 'activation.emg.dynamics="buchanan"']),
+                              ("lowpass=nan", []))]
+    cases += [
+        Case("EMG record starting at 1e6 s", record, files={"e.csv": _emg_record(1e6, 0.5)}),
+        Case("EMG record shorter than the run", [*record, "--set", "solver.t_end=0.8"],
+             files={"e.csv": _emg_record(0.0, 0.5)}),
+        Case("C3D cut in half", ["run", par, *SHORT, "--set",
+                                 'activation.emg={file="{dir}/c.c3d", mvc=1.0}'],
+             files={"c.c3d": _c3d_cut()}),
+        Case(".sto with time inf", ["run", par, *SHORT, "--set", 'activation.file="{dir}/a.sto"'],
+             files={"a.sto": sto.format(t="inf", a="0.3").encode()}),
+        Case(".sto with NaN", ["run", par, *SHORT, "--set", 'activation.file="{dir}/a.sto"'],
+             files={"a.sto": sto.format(t="0.1", a="nan").encode()}),
+        Case("activation table not covering the run (held, warned)",
+             ["run", par, *SHORT, "--set", 'activation.file="{dir}/a.csv"'],
+             files={"a.csv": b"time_s,activation\n0.005,0.2\n0.006,0.3\n"}),
+        Case("stream empty", stream),
+        Case("stream of one sample", stream, stdin="0.0,0.1\n"),
+        Case("stream 1 ns apart", stream, stdin="0.0,0.1\n1e-9,0.2\n" + "".join(
+            f"{0.001 + k / 2000:.6f},0.1\n" for k in range(40))),
+        Case("stream with a gap", stream, stdin="".join(
+            f"{k / 2000:.6f},0.1\n" for k in range(40)) + "".join(
+            f"{0.03 + k / 2000:.6f},0.1\n" for k in range(40))),
+        Case("register into a finished run's folder", ["register", par, "--target",
+                                                       "{dir}/t.stl"], folder="old_run"),
+        Case("bench --out /proc/x", ["bench", "--out", "/proc/muscle_fenics_x"]),
+        Case("bench --t-end -1", ["bench", "--out", "{dir}/b", "--t-end", "-1"]),
+    ]
+    for damage in ("npz cut in half", "index without steps", "index with strings",
+                   "index claiming more steps", "forces.csv deleted"):
+        for ranks in (1, 2):
+            cases.append(Case(f"--resume, {damage}" + (" (2 ranks)" if ranks > 1 else ""),
+                              ["run", par, *RESUMABLE, "--resume"], ranks,
+                              folder="checkpointed", damage=damage))
     return cases
+
+
+RESUMABLE = ["--set", "solver.t_end=0.05", "--set", "output.checkpoint_every=3",
+             "--set", "output.fields_every=0"]
+
+
+def _damage(out: Path, damage: str, ranks: int) -> None:
+    latest = out / "checkpoint" / "latest.json"
+    meta = json.loads(latest.read_text())
+    npz = out / "checkpoint" / meta["folder"] / f"rank_{ranks - 1}.npz"
+    if damage == "npz cut in half":
+        data = npz.read_bytes()
+        npz.write_bytes(data[: len(data) // 2])
+    elif damage == "index without steps":
+        del meta["steps"]
+    elif damage == "index with strings":
+        meta["t"] = str(meta["t"])
+    elif damage == "index claiming more steps":
+        meta["steps"] += 1
+    elif damage == "forces.csv deleted":
+        (out / "forces.csv").unlink()
+    if damage.startswith("index"):
+        latest.write_text(json.dumps(meta))
 
 
 def _two_boxes_stl() -> bytes:
@@ -225,25 +331,33 @@ def run_case(case: Case) -> Outcome:
         args = [a.replace("{dir}", str(d)) for a in case.args]
         if args[0] == "run" and "--out" not in args:
             args += ["--out", str(out)]
+        if args[0] == "register" and "--out" not in args:
+            args += ["--out", str(out)]
+        mpirun = ["mpirun", "--quiet", "--allow-run-as-root", "--oversubscribe", "-n",
+                  str(case.ranks)] if case.ranks > 1 else []
         if case.folder == "old_run":
             prep = subprocess.run(_cli("run", str(SCENES / "muscle.toml"), *SHORT, "--quiet",
                                        "--out", str(out)), env=_env(), capture_output=True)
             assert prep.returncode == 0, prep.stderr
+        if case.folder == "checkpointed":
+            prep = subprocess.run([*mpirun, *_cli("run", str(SCENES / "parallel.toml"),
+                                                  *RESUMABLE, "--quiet", "--out", str(out))],
+                                  env=_env(), capture_output=True)
+            assert prep.returncode == 0, prep.stderr
+            _damage(out, case.damage, case.ranks)
         before = sorted(p.name for p in out.iterdir()) if out.exists() else None
-        cmd = _cli(*args, "--quiet") if args[0] == "run" else _cli(*args)
-        if case.ranks > 1:
-            cmd = ["mpirun", "--quiet", "--allow-run-as-root", "--oversubscribe", "-n",
-                   str(case.ranks),
-                   *cmd]
+        cmd = _cli(*args, "--quiet") if args[0] in ("run", "register") else _cli(*args)
+        cmd = [*mpirun, *cmd]
         t0 = time.perf_counter()
         try:
             proc = subprocess.run(cmd, env=_env(), capture_output=True, text=True,
-                                  timeout=LIMIT_S)
+                                  timeout=LIMIT_S, input=case.stdin)
         except subprocess.TimeoutExpired:
             return Outcome(case.name, False, None, LIMIT_S, "hang (timeout)", "")
         seconds = time.perf_counter() - t0
         err = proc.stderr.strip()
-        lines = [x for x in err.splitlines() if x.strip() and "WARNING" not in x]
+        lines = [x for x in err.splitlines() if x.strip() and "WARNING" not in x
+                 and "warning:" not in x]
         line = lines[-1] if lines else ""
         if "Traceback" in err:
             return Outcome(case.name, False, proc.returncode, seconds, "traceback", line)

@@ -180,7 +180,7 @@ BAD = [
     ("delay-1e9", None, "activation.emg.delay = 1000000000.0"),
     ("lowpass-nan", None, "activation.emg.lowpass = nan"),
     # records that do not cover the run
-    ("starts-at-1e6-s", None, "covers [1e+06"),
+    ("starts-at-1e6-s", None, "covers [1000000, 1000000.5] s"),
     ("shorter-than-the-run", None, "set solver.t_end <= 0.4995"),
 ]
 SETS = {"lowpass-1e-300": ["activation.emg.lowpass=1e-300"],

@@ -213,7 +213,7 @@ def covers(times: np.ndarray, t_end: float, key: str, path: Path) -> None:
     is unknown)."""
     h = float(np.median(np.diff(times)))
     if times[0] > h * 1.001 or times[-1] < t_end - h * 1.001:
-        raise EmgError(key, str(path), f"covers [{times[0]:.6g}, {times[-1]:.6g}] s, the run "
+        raise EmgError(key, str(path), f"covers [{times[0]:.9g}, {times[-1]:.9g}] s, the run "
                        f"[0, {t_end:.6g}] s (set solver.t_end <= {times[-1]:.6g}, or give a "
                        "record from t = 0)")
 
