@@ -34,7 +34,8 @@ def test_signal_ends_the_run_cleanly(sig, code, tmp_path):
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == code, err
-    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    lines = [x for x in err.strip().splitlines() if not x.startswith("muscle-fenics: warning:")]
+    assert "Traceback" not in err and len(lines) == 1, err  # the activation file covers 1 s
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and sig.name in summary["message"]
     forces = np.loadtxt(out / "forces.csv", delimiter=",", skiprows=1)
