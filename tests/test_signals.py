@@ -46,3 +46,19 @@ def test_signal_ends_the_run_cleanly(sig, code, tmp_path):
         assert series.times[-1] <= summary["t_reached_s"] + 1e-12
     assert assert_meshio_reads_the_series(out, tmp_path / "elsewhere") >= 4
     assert (out / "forces.sto").read_text().count("\n") >= len(forces)
+
+
+def test_a_signal_inside_an_extension_import_is_an_interrupt():
+    """A SIGTERM landing while dolfinx's C++ module initialises comes back as an ImportError
+    caused by the handler's exception (found by the robustness campaign at 0.75 s): the
+    command reports the signal, not a traceback."""
+    from muscle_fenics.apps import cli
+
+    try:
+        try:
+            raise cli._Terminated
+        except cli._Terminated as inner:
+            raise ImportError("initialization failed") from inner
+    except ImportError as exc:
+        assert cli._signal_behind(exc) == ("SIGTERM", 143)
+    assert cli._signal_behind(ImportError("no module named x")) is None

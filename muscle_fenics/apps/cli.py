@@ -180,6 +180,11 @@ def main(argv: list[str] | None = None) -> int:
         return _stopped("SIGINT", 130)
     except _Terminated:
         return _stopped("SIGTERM", 143)
+    except ImportError as exc:  # a signal inside an extension module's initialisation
+        cause = _signal_behind(exc)
+        if cause is None:
+            raise
+        return _stopped(*cause)
     finally:
         if main_thread and argv is None:
             # the command is done and its outputs are complete: a signal during the
@@ -188,6 +193,20 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
         elif previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _signal_behind(exc: BaseException):
+    """("SIGINT", 130) / ("SIGTERM", 143) if the exception chain holds the signal's exception
+    (dolfinx's C++ module reports one raised during its initialisation as ImportError)."""
+    seen = 0
+    while exc is not None and seen < 20:
+        if isinstance(exc, KeyboardInterrupt):
+            return "SIGINT", 130
+        if isinstance(exc, _Terminated):
+            return "SIGTERM", 143
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return None
 
 
 def _stopped(name: str, code: int) -> int:
