@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from muscle_fenics.core.blocking import interruptible
+from muscle_fenics.core.blocking import Interrupted, interruptible
 from muscle_fenics.signals.emg import EmgError, EmgProcessing, StreamingChain
 
 
@@ -145,8 +145,11 @@ class Pacer:
     def wait_until(self, t: float) -> None:
         ahead = t - (time.perf_counter() - self.start)
         if ahead > 0:
-            with interruptible():
-                time.sleep(ahead)
+            try:
+                with interruptible():
+                    time.sleep(ahead)
+            except Interrupted:  # noted: the run ends at the step boundary, on every rank
+                return
 
     def done(self, t: float) -> None:
         lag = time.perf_counter() - self.start - t
