@@ -62,3 +62,29 @@ def test_a_signal_inside_an_extension_import_is_an_interrupt():
     except ImportError as exc:
         assert cli._signal_behind(exc) == ("SIGTERM", 143)
     assert cli._signal_behind(ImportError("no module named x")) is None
+
+
+def test_a_compile_cut_short_leaves_no_orphan_in_the_jit_cache(tmp_path, monkeypatch):
+    """FFCx creates NAME.c before compiling and NAME.c.cached after; a SIGINT (which its
+    cleanup does not catch) or a kill leaves NAME.c alone and every later process waits the
+    JIT timeout for it. The command removes those it created when a signal ends it, and
+    before building those older than ORPHAN_AGE_S; finished and failed compiles stay."""
+    import os
+
+    from muscle_fenics.core import petsc as mp
+
+    monkeypatch.setattr(mp, "JIT_PARAMS", {**mp.JIT_PARAMS, "cache_dir": str(tmp_path)})
+    now = time.time()
+    for name in ("done", "young", "old", "mine"):
+        (tmp_path / f"libffcx_forms_{name}.c").write_text("")
+    (tmp_path / "libffcx_forms_done.c.cached").write_text("")
+    (tmp_path / "libffcx_forms_failed.c.failed").write_text("")
+    os.utime(tmp_path / "libffcx_forms_old.c", (now - 2 * mp.ORPHAN_AGE_S,) * 2)
+    for name in ("done", "young", "mine"):
+        os.utime(tmp_path / f"libffcx_forms_{name}.c", (now - 60,) * 2)
+    os.utime(tmp_path / "libffcx_forms_mine.c", (now + 1,) * 2)
+    assert mp.remove_orphaned_jit_files() == ["libffcx_forms_old.c"]
+    assert mp.remove_orphaned_jit_files(created_after=now) == ["libffcx_forms_mine.c"]
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == ["libffcx_forms_done.c", "libffcx_forms_done.c.cached",
+                    "libffcx_forms_failed.c.failed", "libffcx_forms_young.c"]

@@ -174,17 +174,20 @@ def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     if main_thread:
         previous = signal.signal(signal.SIGTERM, terminated)
+    import time
+
+    started = time.time()
     try:
         return _main(argv)
     except KeyboardInterrupt:
-        return _stopped("SIGINT", 130)
+        return _stopped("SIGINT", 130, started)
     except _Terminated:
-        return _stopped("SIGTERM", 143)
+        return _stopped("SIGTERM", 143, started)
     except ImportError as exc:  # a signal inside an extension module's initialisation
         cause = _signal_behind(exc)
         if cause is None:
             raise
-        return _stopped(*cause)
+        return _stopped(*cause, started)
     finally:
         if main_thread and argv is None:
             # the command is done and its outputs are complete: a signal during the
@@ -209,7 +212,13 @@ def _signal_behind(exc: BaseException):
     return None
 
 
-def _stopped(name: str, code: int) -> int:
+def _stopped(name: str, code: int, started: float) -> int:
+    """The command ended by a signal outside the time steps; a form compile it cut short
+    leaves no orphan in the JIT cache (muscle_fenics/core/petsc.py)."""
+    if "dolfinx" in sys.modules:
+        from muscle_fenics.core import petsc as mp
+
+        mp.remove_orphaned_jit_files(created_after=started)
     print(f"muscle-fenics: interrupted by {name} outside the time steps (while building, or "
           "after the last step was written)", file=sys.stderr)
     return code
@@ -321,6 +330,9 @@ def _prepare(args):
     from muscle_fenics.core.options import ModelKind
 
     scene = load_scene(args.scene, args.overrides)
+    from muscle_fenics.core import petsc as mp
+
+    mp.remove_orphaned_jit_files()  # left by a compile killed long ago: it would stall ours
     if args.command in ("run", "register"):  # after the scene: a bad one leaves no folder
         run = args.command == "run"
         if run and args.resume and args.overwrite:

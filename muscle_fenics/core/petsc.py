@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import dolfinx
 import dolfinx.fem.petsc
@@ -30,6 +31,42 @@ JIT_PARAMS = {"cffi_extra_compile_args": ["-O2", "-w"], "timeout": 600}
 a process that finds another compiling the same form into the shared cache (two runs, or
 test workers, started together on a cold cache) waits up to 600 s for it instead of FFCx's
 10 s, after which it would fail with a TimeoutError."""
+
+ORPHAN_AGE_S = 900.0
+"""A form's C file in the JIT cache without its ``.c.cached`` marker this old is an orphan:
+no compile takes that long here (the largest, the reference's, take about a minute)."""
+
+
+def remove_orphaned_jit_files(created_after: float | None = None) -> list[str]:
+    """Remove the JIT cache's orphaned C files: FFCx creates ``NAME.c`` before it compiles
+    and ``NAME.c.cached`` after; a compile ended by SIGINT (a KeyboardInterrupt, which FFCx
+    0.5's cleanup does not catch) or a kill leaves ``NAME.c`` alone, and every later
+    process that needs the form waits the JIT timeout for it and fails (measured: two
+    registration tests timed out after 600 s). ``created_after`` (a time.time()): those this
+    command created (it was interrupted); None: those older than :data:`ORPHAN_AGE_S`.
+    Returns the names removed."""
+    import time
+
+    import dolfinx.jit
+
+    cache = Path(dolfinx.jit.get_parameters(JIT_PARAMS)["cache_dir"])
+    removed = []
+    if not cache.is_dir():
+        return removed
+    now = time.time()
+    for c in cache.glob("libffcx_*.c"):
+        try:
+            if c.with_suffix(".c.cached").exists():
+                continue
+            made = c.stat().st_mtime
+            if (made >= created_after) if created_after is not None \
+                    else (now - made > ORPHAN_AGE_S):
+                c.unlink()
+                removed.append(c.name)
+        except OSError:  # another process finished or removed it meanwhile
+            continue
+    return removed
+
 
 SNES_REASONS = {
     getattr(PETSc.SNES.ConvergedReason, k): k
