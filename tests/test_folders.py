@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -54,6 +55,26 @@ def test_a_folder_in_use_is_refused_and_released_after(tmp_path):
     assert not (out / ".muscle-fenics.lock").exists()  # released on exit
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted"  # the first run's outputs are its own
+
+
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+def test_a_folder_in_use_is_refused_on_two_ranks(tmp_path):
+    """Rank 0 takes the lock and every rank learns the outcome: the 2-rank command ends with
+    exit 2 and one line, no rank left waiting."""
+    out = tmp_path / "o"
+    first = _start(out)
+    try:
+        second = subprocess.run(
+            ["mpirun", "--quiet", "--allow-run-as-root", "--oversubscribe", "-n", "2",
+             *cli_command("run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet",
+                          "--overwrite", *LONG)],
+            capture_output=True, text=True, env=cli_env(), timeout=300)
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=120)
+    lines = [x for x in second.stderr.splitlines() if x.strip()]
+    assert second.returncode == 2, second.stderr
+    assert len(lines) == 1 and f"is in use by process {first.pid}" in lines[0], lines
 
 
 def test_a_lock_left_by_a_killed_run_is_stale(tmp_path):
