@@ -269,27 +269,26 @@ def _main(argv: list[str] | None) -> int:
     if prepared is None:  # check, register and the wire are done
         return 0
     try:
-        with _folder_locked(args, "run"):
+        with _folder_locked(args.out, "run", args.overwrite, args.resume):
             return _run(args, *prepared)
     except _Refused as exc:
         return _fail(str(exc))
 
 
 @contextlib.contextmanager
-def _folder_locked(args, command: str):
+def _folder_locked(out, command: str, overwrite: bool, resume: bool = False):
     """The output folder locked for ``command`` (muscle_fenics/run/lock.py), its policy checked
     again under the lock (another command may have written it since the first check)."""
     from mpi4py import MPI
 
     from muscle_fenics.run.lock import FolderLock
 
-    lock = FolderLock(Path(args.out), MPI.COMM_WORLD)
+    lock = FolderLock(Path(out), MPI.COMM_WORLD)
     why = lock.acquire(command)
     if why:
         raise _Refused(why)
     try:
-        why = _output_folder_problem(str(args.out), getattr(args, "overwrite", False),
-                                     getattr(args, "resume", False))
+        why = _output_folder_problem(str(out), overwrite, resume)
         if why:
             raise _Refused(why)
         yield
@@ -305,12 +304,11 @@ def _bench(args) -> int:
         return _fail(f"--t-end = {args.t_end}: must be in (0, {BENCH_MAX_T_END}] s")
     if args.repeats is not None and args.repeats < 1:
         return _fail(f"--repeats = {args.repeats}: must be >= 1")
-    args.overwrite = True  # the sweep resumes and replaces its own files
-    why = _output_folder_problem(str(args.out))
+    why = _output_folder_problem(str(args.out))  # the sweep resumes and replaces its files
     if why:
         return _fail(why)
     try:
-        with _folder_locked(args, "bench"):
+        with _folder_locked(args.out, "bench", overwrite=True):
             run_bench(args.out, args.arch, args.quick, args.repeats, args.t_end)
     except _Refused as exc:
         return _fail(str(exc))
@@ -342,7 +340,7 @@ def _prepare(args):
             raise _Refused(why)
         args.out = Path(args.out)
     if args.command == "register":
-        with _folder_locked(args, "register"):
+        with _folder_locked(args.out, "register", args.overwrite):
             _register(args, scene)
         return None
     p = plan(scene)
@@ -357,7 +355,7 @@ def _prepare(args):
                   f"({sim.setup_s:.2f} s)")
         return None
     if scene.model.kind == ModelKind.WIRE:
-        with _folder_locked(args, "run"):
+        with _folder_locked(args.out, "run", args.overwrite, args.resume):
             _wire(args, p)
         return None
     if args.tolerance is not None:

@@ -231,12 +231,20 @@ def emg_feed(scene: Scene, stream=None):
             raise SceneError("activation.emg.mvc", 0.0, "a real-time run needs the MVC: give "
                              "activation.emg.mvc or activation.emg.mvc_file")
         if stream is not None:
-            return live.stream_feed(iter(stream), mvc, p)
-        t, x, _ = emg.read_record(scene.resolve(e.file), e.column)
-        emg.covers(t, scene.solver.t_end, "activation.emg.file", scene.resolve(e.file))
+            return live.StreamFeed(iter(stream), mvc, p)
+        t, x, _ = _driving_record(scene)
         return live.replay_feed(t, x, mvc, p)
     except (emg.EmgError, StorageError) as exc:
         raise SceneError(exc.key, exc.value, exc.reason) from None
+
+
+def _driving_record(scene: Scene):
+    """(times, samples, channel) of ``activation.emg.file``, which must cover the run."""
+    e = scene.activation.emg
+    path = scene.resolve(e.file)
+    t, x, name = emg.read_record(path, e.column)
+    emg.covers(t, scene.solver.t_end, "activation.emg.file", path)
+    return t, x, name
 
 
 def emg_activation(scene: Scene) -> act.Activation:
@@ -248,8 +256,7 @@ def emg_activation(scene: Scene) -> act.Activation:
         a.stream_only = True
         return a
     try:
-        t, x, name = emg.read_record(scene.resolve(e.file), e.column)
-        emg.covers(t, scene.solver.t_end, "activation.emg.file", scene.resolve(e.file))
+        t, x, name = _driving_record(scene)
         mvc_record = None
         if e.mvc_file:
             tm, xm, _ = emg.read_record(scene.resolve(e.mvc_file), e.column,

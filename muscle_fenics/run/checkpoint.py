@@ -59,26 +59,28 @@ class Progress:
     final_N: float
     n_ranks: int
     scene_digest: str
-    live: bool = False
+    live: bool
+
+
+def _count(minimum: int):
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= minimum
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 FIELD_CHECKS = {
-    "steps": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
-    "rows": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
-    "n_ranks": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
-    "t": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    and v >= 0,
-    "peak_N": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
-    and math.isfinite(v),
-    "final_N": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
-    and math.isfinite(v),
+    "steps": _count(0), "rows": _count(0), "n_ranks": _count(1),
+    "t": lambda v: _finite(v) and v >= 0, "peak_N": _finite, "final_N": _finite,
     "scene_digest": lambda v: isinstance(v, str),
     "live": lambda v: isinstance(v, bool),
     "folder": lambda v: isinstance(v, str) and re.fullmatch(r"step_\d{8}", v) is not None,
     "files": lambda v: isinstance(v, dict) and all(
         isinstance(k, str) and isinstance(h, str) for k, h in v.items()),
 }
-"""The index's fields and what each must be."""
+"""The index's fields and what each must be (indexes written before ``live`` and ``files``
+existed lack them and are refused)."""
 
 
 def sha256(path: Path) -> str:
@@ -132,8 +134,6 @@ def _index(out: Path, scene_digest: str, n_ranks: int, times, row_files: list[Pa
     if not isinstance(meta, dict):
         return None, f"--resume: {latest} is not a JSON object"
     for key, ok in FIELD_CHECKS.items():
-        if key == "live" and key not in meta:
-            continue  # written before live runs were marked: not live
         if key not in meta:
             return None, f"--resume: {latest} lacks its field {key!r}"
         if not ok(meta[key]):
@@ -144,7 +144,7 @@ def _index(out: Path, scene_digest: str, n_ranks: int, times, row_files: list[Pa
     if meta["n_ranks"] != n_ranks:
         return None, (f"--resume: the run in {out} was checkpointed on {meta['n_ranks']} "
                       f"ranks; resume it on as many (mpirun -n {meta['n_ranks']})")
-    if meta.get("live"):
+    if meta["live"]:
         return None, (f"--resume: the run in {out} was driven live (--realtime or --stream): "
                       "its activation came from a causal chain fed by the clock, which a "
                       "resume cannot continue; run it again")
@@ -178,7 +178,7 @@ def load(out: Path, comm, scene_digest: str, times, row_files: list[Path]
     meta, why = comm.bcast((meta, why), root=0)
     if why:
         raise CheckpointError(why)
-    progress = Progress(**{k: meta[k] for k in Progress.__dataclass_fields__ if k in meta})
+    progress = Progress(**{k: meta[k] for k in Progress.__dataclass_fields__})
     name = f"rank_{comm.rank}.npz"
     path = Path(out) / FOLDER / meta["folder"] / name
     problem = ""

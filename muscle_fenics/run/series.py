@@ -34,7 +34,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from muscle_fenics.core.files import OutputError, collectively, write_atomically
+from muscle_fenics.core.files import collectively, write_atomically
 
 TOPOLOGY = {"hexahedron": ("Hexahedron", 8), "tetra": ("Tetrahedron", 4),
             "triangle": ("Triangle", 3), "line": ("Polyline", 2)}
@@ -196,11 +196,7 @@ class SeriesWriter:
                           [(name, a, "f") for name, _, a in named])
         self.steps.append(Step(float(t), tuple((name, center, it) for (name, center, _), it
                                                in zip(named, items, strict=True))))
-        try:
-            collectively(self.comm, self._write_index, self.path)
-        except OutputError:
-            self.steps.pop()  # the index still names only the steps before it
-            raise
+        collectively(self.comm, self._write_index, self.path)
 
     def _write_index(self) -> None:
         """Rewrite the index (rank 0): the steps' XML is rendered once each and kept, so a

@@ -211,7 +211,7 @@ def covers(times: np.ndarray, t_end: float, key: str, path: Path) -> None:
     """A record that drives a run must cover [0, t_end] to within one sample period: an EMG
     record is never extrapolated (its activation before the first or after the last sample
     is unknown)."""
-    h = float(np.median(np.diff(times)))
+    h = 1.0 / sampling_rate(times)
     if times[0] > h * 1.001 or times[-1] < t_end - h * 1.001:
         raise EmgError(key, str(path), f"covers [{times[0]:.9g}, {times[-1]:.9g}] s, the run "
                        f"[0, {t_end:.6g}] s (set solver.t_end <= {times[-1]:.6g}, or give a "
@@ -228,9 +228,22 @@ def _check_times(t: np.ndarray, key: str, path: Path) -> None:
         i = int(np.flatnonzero(dt <= 0)[0]) + 1
         raise EmgError(key, str(path), f"time {t[i]} at sample {i} does not increase "
                        "(non-monotone or duplicate)")
-    if np.ptp(dt) > 0.01 * np.median(dt):
+    if uniform_period(t) is None:
         raise EmgError(key, str(path), "the sampling is not uniform (the filters need a "
                        "fixed rate)")
+
+
+UNIFORM_SAMPLING = 0.01
+"""Sample intervals may differ from their median by this fraction (the filters need a fixed
+rate): records and streams alike."""
+
+
+def uniform_period(t: np.ndarray) -> float | None:
+    """The median sample interval of increasing times ``t``, None if the intervals differ
+    by more than :data:`UNIFORM_SAMPLING` of it."""
+    dt = np.diff(t)
+    h = float(np.median(dt))
+    return None if np.ptp(dt) > UNIFORM_SAMPLING * h else h
 
 
 def sampling_rate(t: np.ndarray) -> float:

@@ -4,7 +4,7 @@ A *feed* is a callable t -> a(t) that consumes the EMG samples up to time t thro
 chain (:class:`muscle_fenics.signals.emg.StreamingChain`) and returns the activation there:
 
 - :func:`replay_feed`: a recorded EMG (the scene's ``[activation.emg]`` record) replayed;
-- :func:`stream_feed`: samples as lines ``time_s,value`` on a text stream (standard input: a
+- :class:`StreamFeed`: samples as lines ``time_s,value`` on a text stream (standard input: a
   live amplifier's bridge or a replay tool); it blocks until a sample at or after t arrives
   (a signal ends the wait), measures the rate over the first samples and checks every later
   interval against it, and after the end of the stream holds the last activation (with a
@@ -22,7 +22,13 @@ import time
 import numpy as np
 
 from muscle_fenics.core.blocking import Interrupted, interruptible
-from muscle_fenics.signals.emg import EmgError, EmgProcessing, StreamingChain
+from muscle_fenics.signals.emg import (
+    UNIFORM_SAMPLING,
+    EmgError,
+    EmgProcessing,
+    StreamingChain,
+    uniform_period,
+)
 
 
 class StreamError(ValueError):
@@ -48,8 +54,6 @@ def replay_feed(times: np.ndarray, samples: np.ndarray, mvc: float, p: EmgProces
 
 WINDOW = 16
 """Samples over which a stream's sampling rate is measured before its chain starts."""
-RATE_TOLERANCE = 0.01
-"""A stream's sample intervals may differ from its rate's period by this fraction."""
 
 
 class StreamFeed:
@@ -82,7 +86,7 @@ class StreamFeed:
         if self.last_t is not None and t <= self.last_t:
             raise StreamError(f"stream line {self.line}: time {t} does not increase")
         if self.period is not None and abs(t - self.last_t - self.period) \
-                > RATE_TOLERANCE * self.period:
+                > UNIFORM_SAMPLING * self.period:
             raise StreamError(f"stream line {self.line}: time {t} is {t - self.last_t:.6g} s "
                               f"after the last sample; the stream runs at "
                               f"{1 / self.period:.6g} Hz (a gap or jitter: the filters need "
@@ -92,9 +96,9 @@ class StreamFeed:
 
     def _start(self) -> None:
         t = np.array([w[0] for w in self.window])
-        dt = np.diff(t)
-        h = float(np.median(dt))
-        if np.ptp(dt) > RATE_TOLERANCE * h:
+        h = uniform_period(t)
+        if h is None:
+            dt = np.diff(t)
             raise StreamError(f"the stream's first {len(t)} samples are not uniformly spaced "
                               f"(intervals {dt.min():.6g} to {dt.max():.6g} s)")
         try:
@@ -127,11 +131,6 @@ class StreamFeed:
                 continue
             self.chain.push(np.array([v]))
         return 0.0 if self.chain is None else self.chain.a
-
-
-def stream_feed(lines, mvc: float, p: EmgProcessing) -> StreamFeed:
-    """The feed of a ``time_s,value`` stream (:class:`StreamFeed`)."""
-    return StreamFeed(lines, mvc, p)
 
 
 class Pacer:

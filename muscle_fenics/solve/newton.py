@@ -165,6 +165,8 @@ class NewtonSolver:
                 snes.solve(None, x)
             finally:
                 problem.hold_linearisation = False
+                if held:  # u_l = u_p = u again: outside a solve the residual is that of Π
+                    problem.linearise_at(x)
             inside = sum(problem.cost.values()) - charged  # the callbacks' share
             problem.cost["solver"] = (problem.cost.get("solver", 0.0) + time.perf_counter()
                                       - t_solve - inside)
