@@ -15,8 +15,9 @@ unshifted lattice) and ``--offsets`` random lattice shifts (y and z, cell fracti
 in [0, 1), seeded: the x node planes stay on the tendon–belly junctions). Reported per case
 and grid: the mean peak-force error over the shifts and its spread ((max − min) / reference),
 the mean time-course error, and, at the held state (muscle_fenics.apps.bench.held_state), the
-coarse/fine ratios of the fibers' mean stretch shortening (1 − λ̄_f), of the matrix's
-deviatoric energy and of the sheets' energy. Writes DIR/ablation.json (every run; stored
+coarse/fine ratios of the fibers' mean stretch shortening (1 − λ̄_f), of the shortening of
+their outer fifths relative to their middle (``ends``), of the matrix's deviatoric energy and
+of the sheets' energy. Writes DIR/ablation.json (every run; stored
 runs are kept unless ``--rerun``) and DIR/ablation.md.
 """
 
@@ -59,6 +60,7 @@ class Case:
 BASE = ("grid.align_sheets=false",)
 """The baseline's lattice: the sheets wherever it cuts them (the shifts move y and z)."""
 SOFT = ("membrane.youngs_modulus=5e6", "membrane.transverse_modulus=2.5e5")
+BULK = ("materials.muscle.K=5e6", "materials.tendon.K=5e7")
 MATRIX = ("activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.0}", "membrane.enabled=false",
           "tendon_springs.enabled=false", "boundary.ramp_time=0.1")
 MATRIX_STRETCH = (*MATRIX, "boundary.insertion_displacement=[0.005, 0.0, 0.0]")
@@ -96,6 +98,18 @@ CASES = {
     "matrix-shear": Case("as matrix-stretch, the insertion moved 5 mm across the muscle (y); "
                          "the y reaction at the end compared", (*BASE, *MATRIX_SHEAR),
                          MATRIX_SHEAR, ("pennate",), component=1),
+    "aspect-0.5": Case("hexes half as long along the muscle as across it (grid.aspect = 0.5: "
+                       "twice the cells along the series path for the same count)",
+                       (*BASE, "grid.aspect=0.5")),
+    "bulk-100": Case("K/μ0 ≈ 100 instead of 10⁴ (materials.*.K = 5 / 50 MPa), against its own "
+                     "reference: what the volume constraint costs", (*BASE, *BULK), BULK),
+    "matrix-stretch-aspect": Case("matrix-stretch on hexes a third as long along the muscle "
+                                  "(grid.aspect = 0.33)",
+                                  (*BASE, *MATRIX_STRETCH, "grid.aspect=0.33"), MATRIX_STRETCH,
+                                  ("pennate",)),
+    "matrix-shear-ghost-0": Case("matrix-shear without the ghost penalty",
+                                 (*BASE, *MATRIX_SHEAR, "grid.ghost_penalty=0"), MATRIX_SHEAR,
+                                 ("pennate",), component=1),
 }
 CELLS = (18, 30, 80, 150)
 SEED = 20261218
@@ -207,7 +221,21 @@ def summarise(table: dict, arch: str, name: str, cells: int, n_offsets: int) -> 
                                             for r in ok])),
             "deviatoric": float(np.nanmean([_ratio(r, ref, "matrix_deviatoric_J")
                                             for r in ok])),
-            "sheets": float(np.nanmean([_ratio(r, ref, "sheets_J") for r in ok]))}
+            "sheets": float(np.nanmean([_ratio(r, ref, "sheets_J") for r in ok])),
+            "ends": float(np.nanmean([_ends_ratio(r, ref) for r in ok]))}
+
+
+def _ends_ratio(row, ref) -> float:
+    """Coarse/fine ratio of the fibers' shortening (1 − λ_f) over their outer fifths (the
+    segments beside the sheets) divided by the same ratio over their middle three fifths: 1
+    where the ends shorten as the rest does, < 1 where they lag."""
+    a, b = row.get("held", {}).get("fiber_profile"), ref.get("held", {}).get("fiber_profile")
+    if not a or not b:
+        return np.nan
+    fa, fb = 1.0 - np.asarray(_fifths(a)), 1.0 - np.asarray(_fifths(b))
+    ends = (fa[0] + fa[4]) / (fb[0] + fb[4])
+    middle = fa[1:4].sum() / fb[1:4].sum()
+    return float(ends / middle) if middle else np.nan
 
 
 def write_markdown(table: dict, out: Path, archs, cases, cells, n_offsets: int) -> None:
@@ -217,15 +245,17 @@ def write_markdown(table: dict, out: Path, archs, cases, cells, n_offsets: int) 
              "'fiber shortening', 'Ψ_dev' and 'sheets' are coarse/fine ratios at t = 0.2 s "
              "(1 − λ̄_f, the matrix's deviatoric energy, the sheets' energy; for the "
              "matrix cases the fibers are passive and the first ratio is that of their "
-             "elongation). matrix-shear compares the y reaction at the end, not the peak "
-             "tendon force.", "",
+             "elongation); 'ends' is the coarse/fine ratio of the shortening of the fibers' "
+             "outer fifths (beside the sheets) over that of their middle three fifths (1: the "
+             "ends shorten as the rest does). matrix-shear compares the y reaction at the "
+             "end, not the peak tendon force.", "",
              "| case | meaning |", "|---|---|"]
     lines += [f"| `{k}` | {CASES[k].meaning} |" for k in cases]
     for arch in archs:
         lines += ["", f"### {arch}", "",
                   "| case | grid.cells | hexes | reference (N) | mean error | max abs error "
-                  "| spread | time-course error | fiber shortening | Ψ_dev | sheets | ms/step "
-                  "| Newton its/step |", "|---" * 13 + "|"]
+                  "| spread | time-course error | fiber shortening | ends | Ψ_dev | sheets "
+                  "| ms/step | Newton its/step |", "|---" * 14 + "|"]
         for name in cases:
             for c in cells:
                 s = summarise(table, arch, name, c, n_offsets)
@@ -233,14 +263,15 @@ def write_markdown(table: dict, out: Path, archs, cases, cells, n_offsets: int) 
                     continue
                 if not s["runs"]:
                     lines.append(f"| {name} | {c} | | | all {s['failed']} failed | | | | | | "
-                                 "| | |")
+                                 "| | | |")
                     continue
                 failed = f" ({s['failed']} failed)" if s["failed"] else ""
                 lines.append(
                     f"| {name} | {c} | {s['hexes'][0]}–{s['hexes'][1]} | {s['ref_N']:.1f} | "
                     f"{100 * s['mean_error']:+.1f} %{failed} | {100 * s['max_abs_error']:.1f} % "
                     f"| {100 * s['spread']:.1f} % | {100 * s['time_course']:.1f} % | "
-                    f"{s['shortening']:.2f} | {s['deviatoric']:.2f} | {s['sheets']:.2f} | "
+                    f"{s['shortening']:.2f} | {s['ends']:.2f} | {s['deviatoric']:.2f} | "
+                    f"{s['sheets']:.2f} | "
                     f"{s['ms_per_step']:.0f} | {s['newton']:.1f} |")
         lines += _held_table(table, arch, cells, n_offsets)
     (out / "ablation.md").write_text("\n".join(lines) + "\n")

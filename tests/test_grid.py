@@ -118,6 +118,26 @@ def test_offset_shifts_the_lattice_by_a_fraction_of_a_cell(muscle):
     assert np.all(b.origin <= lo) and np.all(b.origin + np.array(b.shape) * b.spacing >= hi)
 
 
+@pytest.mark.parametrize("aspect", [0.5, 0.33])
+def test_aspect_shortens_the_hexes_along_the_muscle(muscle, aspect):
+    """grid.aspect: hexes of a·h × h × h, the tendon–belly junctions still node planes, about
+    the target's hex count, the same material volume."""
+    scene, surface, tissue = muscle
+    planes = (0.015, 0.085)  # the default muscle's junctions
+    cube = rasterise(surface, 40, 8, tissue, planes)
+    flat = rasterise(surface, 40, 8, tissue, planes, aspect=aspect)
+    hx, hy, hz = flat.spacing
+    assert hy == pytest.approx(hz, rel=1e-12)
+    n_b = round((planes[1] - planes[0]) / (aspect * hy))
+    assert hx == pytest.approx((planes[1] - planes[0]) / n_b, rel=1e-12)
+    for x in planes:
+        k = (x - flat.origin[0]) / hx
+        assert k == pytest.approx(round(k), abs=1e-9)
+    assert flat.shape[0] > cube.shape[0]
+    assert 0.7 * 40 <= flat.n_cells <= 1.5 * 40
+    assert flat.material_volume == pytest.approx(surface.volume, rel=0.01)
+
+
 def test_grid_volume_matches_raster_on_every_rank_count(comm):
     scene = scene_from_dict({"grid": {"cells": 18}})
     raster = raster_for(scene)

@@ -161,6 +161,10 @@ class GridOptions:
         1.0, "s in (0, 1]: Ψ_dev at each hex's mean strain plus s × (Gauss rule − one point) "
         "(Krysl's mean-strain hexahedron; 1: the Gauss rule alone; needs volumetric = "
         "'reduced')", _fraction_in_half_open)
+    aspect: float = setting(
+        1.0, "the hexes' x edge (along the muscle) over their y and z edges, in [0.2, 1]: "
+        "< 1 resolves the taper and the series path along the muscle with as many hexes",
+        between(0.2, 1.0))
 
     def __post_init__(self):
         check_fields(self)

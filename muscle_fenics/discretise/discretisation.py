@@ -116,7 +116,7 @@ def raster_of(muscle: Muscle, options: GridOptions):
                     f"{'xyz'[axis]} = {c:.4g} m (grid.align_sheets = true): only the other "
                     "axes shift; set grid.align_sheets = false to shift it")
     raster = rasterise(muscle.surface, options.cells, options.samples, muscle.is_tendon,
-                       planes, options.offset, tuple(rules), pinned)
+                       planes, options.offset, tuple(rules), pinned, options.aspect)
     if raster.n_cells == 0 or not raster.material_volume > 0:
         raise DiscretisationError("grid.cells", options.cells,
                                   f"the lattice holds no material ({raster.n_cells} hexes)")

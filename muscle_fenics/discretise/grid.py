@@ -124,25 +124,27 @@ class Raster:
         return table
 
 
-def _lattice(lo, hi, h, x_planes=None, offset=(0.0, 0.0, 0.0)
+def _lattice(lo, hi, h, x_planes=None, offset=(0.0, 0.0, 0.0), aspect: float = 1.0
              ) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int]]:
-    """Cubes of size h centred on the box [lo, hi], then shifted by −offset·h (offset in cell
-    fractions, [0, 1)), with one more cell along each shifted axis so that the box stays
-    covered; with ``x_planes = (x_a, x_b)`` the x spacing is instead (x_b − x_a)/n_b
-    (n_b ≈ (x_b − x_a)/h cells) and x_a, x_b are node planes, so that no hex straddles those
-    planes (the tendon–belly junctions). A belly shorter than h/2 cannot be spanned by node
-    planes without cells much thinner than h: the lattice is then not aligned."""
-    if x_planes is not None and x_planes[1] - x_planes[0] < 0.5 * h:
+    """Boxes of size (a h, h, h) (a = ``aspect``: cubes for a = 1, thinner along the
+    muscle's x axis for a < 1) centred on the box [lo, hi], then shifted by −offset·size
+    (offset in cell fractions, [0, 1)), with one more cell along each shifted axis so that the
+    box stays covered; with ``x_planes = (x_a, x_b)`` the x spacing is instead (x_b − x_a)/n_b
+    (n_b ≈ (x_b − x_a)/(a h) cells) and x_a, x_b are node planes, so that no hex straddles
+    those planes (the tendon–belly junctions). A belly shorter than a h/2 cannot be spanned by
+    node planes without cells much thinner than a h: the lattice is then not aligned."""
+    size = np.array([aspect * h, h, h], dtype=np.float64)
+    if x_planes is not None and x_planes[1] - x_planes[0] < 0.5 * size[0]:
         x_planes = None
     extent = hi - lo
     off = np.asarray(offset, dtype=np.float64)
-    n = np.maximum(1, np.ceil(extent / h - 1e-9).astype(int))
-    origin = 0.5 * (lo + hi) - 0.5 * n * h - off * h
+    n = np.maximum(1, np.ceil(extent / size - 1e-9).astype(int))
+    origin = 0.5 * (lo + hi) - 0.5 * n * size - off * size
     n = n + (off > 0)
-    spacing = np.full(3, float(h))
+    spacing = size
     if x_planes is not None:
         x_a, x_b = x_planes
-        n_b = max(1, int(round((x_b - x_a) / h)))
+        n_b = max(1, int(round((x_b - x_a) / size[0])))
         hx = (x_b - x_a) / n_b
         n_lo = int(np.ceil((x_a - lo[0]) / hx - 1e-9))
         n_hi = int(np.ceil((hi[0] - x_b) / hx - 1e-9))
@@ -212,6 +214,7 @@ def rasterise(
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
     rules: tuple[int, ...] = (2,),
     pinned: tuple[tuple[int, float], ...] = (),
+    aspect: float = 1.0,
 ) -> Raster:
     """Rasterise ``surface`` into hexes.
 
@@ -222,7 +225,8 @@ def rasterise(
     Gauss rules (points per direction) to compute fractions for; the first decides which
     hexes hold material; ``pinned``: (axis, coordinate) pairs, axis 1 or 2, whose coordinate
     must be a node plane: the lattice's shift along that axis is chosen for it (replacing
-    ``offset``'s entry; an integer target's spacing is kept).
+    ``offset``'s entry; an integer target's spacing is kept); ``aspect``: the hexes' x edge
+    over their y and z edges (an integer target).
     """
     lo, hi = surface.bounds
     if isinstance(cells, tuple):
@@ -231,14 +235,14 @@ def rasterise(
     else:
         # the spacing is chosen on the unshifted lattice: an offset moves the lattice, it
         # does not change its resolution
-        h = _choose_spacing(surface, int(cells), lo, hi, x_planes)
+        h = _choose_spacing(surface, int(cells), lo, hi, x_planes, aspect)
         if pinned:
-            unshifted, _, _ = _lattice(lo, hi, h, x_planes)
+            unshifted, _, _ = _lattice(lo, hi, h, x_planes, aspect=aspect)
             offset = list(offset)
             for axis, c in pinned:
                 offset[axis] = float(((unshifted[axis] - c) / h) % 1.0)
                 offset[axis] = 0.0 if offset[axis] > 1.0 - 1e-9 else offset[axis]
-        origin, spacing, shape = _lattice(lo, hi, h, x_planes, tuple(offset))
+        origin, spacing, shape = _lattice(lo, hi, h, x_planes, tuple(offset), aspect)
     fractions = {}
     for m in rules:
         ijk, fractions[m] = _fractions(surface, tissue_of, origin, spacing, shape, samples, m)
@@ -246,17 +250,19 @@ def rasterise(
     return Raster(origin, spacing, shape, ijk[keep], {m: f[keep] for m, f in fractions.items()})
 
 
-def _count_cells(surface, lo, hi, h, x_planes) -> int:
-    origin, spacing, shape = _lattice(lo, hi, h, x_planes)
+def _count_cells(surface, lo, hi, h, x_planes, aspect=1.0) -> int:
+    origin, spacing, shape = _lattice(lo, hi, h, x_planes, aspect=aspect)
     _, frac = _fractions(surface, lambda p: np.zeros(len(p), bool), origin, spacing, shape, 2, 2)
     return int(np.count_nonzero(frac.sum(axis=(1, 2)) > 0))
 
 
-def _choose_spacing(surface, target, lo, hi, x_planes=None) -> float:
-    """The cube size whose kept-hex count is closest to ``target`` (a scan)."""
-    h0 = (surface.volume / target) ** (1.0 / 3.0)
+def _choose_spacing(surface, target, lo, hi, x_planes=None, aspect=1.0) -> float:
+    """The transverse size h (hexes of a h × h × h) whose kept-hex count is closest to
+    ``target`` (a scan)."""
+    h0 = (surface.volume / (aspect * target)) ** (1.0 / 3.0)
     candidates = h0 * np.geomspace(0.6, 1.6, 28)
-    counts = np.array([_count_cells(surface, lo, hi, h, x_planes) for h in candidates])
+    counts = np.array([_count_cells(surface, lo, hi, h, x_planes, aspect)
+                       for h in candidates])
     best = int(np.argmin(np.abs(counts - target) + 1e-6 * np.arange(len(counts))))
     return float(candidates[best])
 
