@@ -1,7 +1,8 @@
 """Coarse hexahedral grid by surface rasterisation, with volume fractions at the Gauss points.
 
-A regular lattice of cubes (spacing h, or h = size/n per axis for boxes given [nx, ny, nz]) is
-laid over the surface's bounding box, centred on it and shifted by ``offset``·h. A tensor
+A regular lattice of cubes (spacing h, or h = size/n per axis for boxes given [nx, ny, nz];
+with ``aspect`` a < 1 boxes a h × h × h, shorter along the muscle's x axis) is laid over the
+surface's bounding box, centred on it and shifted by ``offset`` cell fractions. A tensor
 Gauss rule of m points per direction splits each hex into m³ sub-boxes, the box of point g
 spanning the cumulated Gauss weights on each side of it, so that its volume is the point's
 weight w_g |hex| (m = 2: the 8 octants of the 2×2×2 rule). The volume fraction φ_g of Gauss
