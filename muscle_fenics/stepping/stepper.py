@@ -8,7 +8,15 @@ The residual M ü + C u̇ + f(u) = 0 is discretised by the step problem
   a load vector;
 - backward Euler (``linearized``, ``newton``): u̇ = (u_{n+1} − u_n)/Δt, ü = (u̇ − v_n)/Δt,
   solved with one Newton iteration from u_n (``linearized``, SOFA's implicit Euler) or to
-  convergence from the predictor u_n + Δt v_n (``newton``); v_{n+1} = u̇.
+  convergence from the predictor u_n + Δt v_n + ½ Δt² a_n (``newton``; a_n = (v_n − v_{n−1})
+  / Δt_{n−1}, the last accepted step's change of velocity, 0 from rest); v_{n+1} = u̇. The
+  acceleration term is the constant-acceleration extrapolation of the last two steps:
+  measured on the verification protocol (activation ramped 0 → 0.5 in 0.1 s), 656 hexes,
+  it cuts the Newton iterations from 184 to 168 (pennate) and from 148 to 129 (bipennate,
+  3 per step instead of 4) and the time per step by 10 %; the parallel muscle and the
+  20-hex grids are unchanged (docs/findings.md). The first step from rest sets a_n = 0 (its
+  change of velocity is an impulse where a prescribed motion starts at once).
+  ``quasistatic``'s continuation keeps its secant predictor.
 
 Every step's SNES and KSP reasons are checked. A ``linearized`` step is also rejected when it
 leaves a residual more than ``max_residual_growth`` (3) times the one it started from (or than
@@ -56,6 +64,10 @@ class Stepper:
         self.total_fallbacks = 0
         self.total_substeps = 0
         self.total_capped = 0
+        self.a_n = physics.u.copy()
+        """The last accepted step's change of velocity over its Δt (the predictor's)."""
+        self.a_n.name = "a_n"
+        self.a_n.x.array[:] = 0.0
 
     @property
     def u_n(self):
@@ -83,9 +95,10 @@ class Stepper:
         self.problem.cost.clear()
 
     def reset_to(self, u: np.ndarray) -> None:
-        """u := u_n := the given local array (a state to restart from; v_n kept)."""
+        """u := u_n := the given local array (a state to restart from; v_n kept, a_n = 0)."""
         self.physics.u.x.array[:] = u
         self.u_n.x.array[:] = u
+        self.a_n.x.array[:] = 0.0
         self.problem.version += 1
 
     def cost_per_step(self, n_steps: int) -> dict[str, float]:
@@ -109,7 +122,7 @@ class Stepper:
         f = self.accepted_internal_force
         return {
             "u": self.physics.u.x.array.copy(), "u_n": self.u_n.x.array.copy(),
-            "v_n": self.v_n.x.array.copy(),
+            "v_n": self.v_n.x.array.copy(), "a_n": self.a_n.x.array.copy(),
             "internal_force": empty if f is None else np.asarray(f),
             **self.continuation.arrays(),
             "totals": np.array([self.total_newton, self.total_ksp, self.total_fallbacks,
@@ -119,7 +132,9 @@ class Stepper:
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
         """Back to a :meth:`snapshot` (same partition)."""
         u = self.physics.u
-        for name, f in (("u", u), ("u_n", self.u_n), ("v_n", self.v_n)):
+        self.a_n.x.array[:] = 0.0  # a checkpoint written before a_n: the linear predictor
+        fields = [("u", u), ("u_n", self.u_n), ("v_n", self.v_n)]
+        for name, f in fields + ([("a_n", self.a_n)] if "a_n" in arrays else []):
             if arrays[name].shape != f.x.array.shape:
                 raise ValueError(f"checkpoint array {name} has {arrays[name].shape[0]} "
                                  f"entries, this rank {f.x.array.shape[0]}")
@@ -151,12 +166,14 @@ class Stepper:
         return Attempt(False, f"{first.why}; Newton fallback: {fallback.why}", its, lin)
 
     def _predict(self, h: float, linearized: bool) -> None:
-        """x := the predictor u_n + h v_n (the secant of the last step; u_n from rest), or u_n
-        for the linearized scheme."""
+        """x := the predictor u_n + h v_n + ½ h² a_n (dynamic) or u_n + h v_n (quasi-static:
+        the continuation's secant; u_n from rest), or u_n for the linearized scheme."""
         self.problem.residual_norms.clear()
         self.u_n.vector.copy(self.x)
         if not linearized:
             self.x.axpy(h, self.v_n.vector)
+            if self.problem.dynamic:
+                self.x.axpy(0.5 * h * h, self.a_n.vector)
 
     def first_newton_system(self, t: float, h: float):
         """(A, r): the Jacobian and the right-hand side −F of the first Newton iteration of
@@ -264,6 +281,14 @@ class Stepper:
             k: v for term in self.physics.vector_terms if isinstance(term, ReportingTerm)
             for k, v in term.evaluations(state).items()}
         u, u_n, v_n = self.physics.u, self.u_n, self.v_n
-        v_n.x.array[:] = (u.x.array - u_n.x.array) / h  # ghosts of both are current
+        v = (u.x.array - u_n.x.array) / h  # ghosts of both are current
+        # from rest (v_n = 0) the first step's change of velocity is an impulse, not an
+        # acceleration to extrapolate (a prescribed ramp starts at once): a_n = 0 then
+        # (the array, not v_n.vector.norm(): PETSc caches a norm, and writes through x.array
+        # do not invalidate it)
+        moving = self.problem.comm.allreduce(float(np.abs(v_n.x.array).max(initial=0.0)),
+                                             op=mp.MAX) > 0.0
+        self.a_n.x.array[:] = (v - v_n.x.array) / h if moving else 0.0
+        v_n.x.array[:] = v
         u_n.x.array[:] = u.x.array
         problem.version += 1
