@@ -124,3 +124,31 @@ def test_dynamic_runs_settle_on_the_quasistatic_equilibrium(scheme):
         static.stepper.advance(k * 0.02, (k + 1) * 0.02)
     assert dyn.tendon_forces()["insertion"] == pytest.approx(
         static.tendon_forces()["insertion"], rel=1e-4)
+
+
+def test_predictor_extrapolates_the_last_two_steps():
+    """Newton's dynamic predictor is u_n + Δt v_n + Δt² a_n, a_n = (v_n − v_{n−1}) / Δt the
+    last step's change of velocity: after the first step from rest a_n = 0 (a prescribed
+    ramp starts at once: v_1 − v_0 is an impulse); after the third it is the parabola
+    through the last three states, 3 u_3 − 3 u_2 + u_1. Checked on the shipped demo (a
+    transverse pull ramped over 0.1 s, damped)."""
+    scene = load_scene(SCENES / "muscle.toml", ["solver.scheme=newton", "solver.dt=0.005",
+                                                "output.fields_every=0"])
+    sim = build(scene)
+    st, h = sim.stepper, 0.005
+    states = [sim.u.x.array.copy()]
+    for k in range(3):
+        st.advance(k * h, (k + 1) * h)
+        states.append(sim.u.x.array.copy())
+        if k == 0:
+            assert np.abs(st.a_n.x.array).max() == 0.0
+    u0, u1, u2, u3 = states
+    assert np.abs(u3 - u2).max() > 0.0
+    v2, v3 = (u2 - u1) / h, (u3 - u2) / h
+    np.testing.assert_allclose(st.v_n.x.array, v3, rtol=0, atol=1e-12 * np.abs(v3).max())
+    np.testing.assert_allclose(st.a_n.x.array, (v3 - v2) / h, rtol=0,
+                               atol=1e-9 * np.abs(v3 - v2).max() / h)
+    st._predict(h, False)
+    quadratic = 3.0 * u3 - 3.0 * u2 + u1  # the parabola through (t1, u1), (t2, u2), (t3, u3)
+    n = len(st.x.array)
+    np.testing.assert_allclose(st.x.array, quadratic[:n], rtol=0, atol=1e-9 * np.abs(u3).max())

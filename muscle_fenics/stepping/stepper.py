@@ -8,14 +8,15 @@ The residual M ü + C u̇ + f(u) = 0 is discretised by the step problem
   a load vector;
 - backward Euler (``linearized``, ``newton``): u̇ = (u_{n+1} − u_n)/Δt, ü = (u̇ − v_n)/Δt,
   solved with one Newton iteration from u_n (``linearized``, SOFA's implicit Euler) or to
-  convergence from the predictor u_n + Δt v_n + ½ Δt² a_n (``newton``; a_n = (v_n − v_{n−1})
-  / Δt_{n−1}, the last accepted step's change of velocity, 0 from rest); v_{n+1} = u̇. The
-  acceleration term is the constant-acceleration extrapolation of the last two steps:
-  measured on the verification protocol (activation ramped 0 → 0.5 in 0.1 s), 656 hexes,
-  it cuts the Newton iterations from 184 to 168 (pennate) and from 148 to 129 (bipennate,
-  3 per step instead of 4) and the time per step by 10 %; the parallel muscle and the
-  20-hex grids are unchanged (docs/findings.md). The first step from rest sets a_n = 0 (its
-  change of velocity is an impulse where a prescribed motion starts at once).
+  convergence from the predictor u_n + Δt v_n + Δt² a_n (``newton``; a_n = (v_n − v_{n−1})
+  / Δt_{n−1}, the last accepted step's change of velocity, 0 from rest); v_{n+1} = u̇. With
+  equal steps the predictor is 3 u_n − 3 u_{n−1} + u_{n−2}, the parabola through the last
+  three states (v_n, a backward difference, is the velocity half a step back). Measured on
+  the verification protocol (activation ramped 0 → 0.5 in 0.1 s), 656 hexes: Newton
+  iterations 184 → 152 (pennate, 3 per step instead of 5) and 148 → 127 (bipennate, 3 instead
+  of 4) against u_n + Δt v_n, and 168 / 128 with half the Δt² a_n term (docs/findings.md). The
+  first step from rest sets a_n = 0 (its change of velocity is an impulse where a prescribed
+  motion starts at once).
   ``quasistatic``'s continuation keeps its secant predictor.
 
 Every step's SNES and KSP reasons are checked. A ``linearized`` step is also rejected when it
@@ -166,14 +167,14 @@ class Stepper:
         return Attempt(False, f"{first.why}; Newton fallback: {fallback.why}", its, lin)
 
     def _predict(self, h: float, linearized: bool) -> None:
-        """x := the predictor u_n + h v_n + ½ h² a_n (dynamic) or u_n + h v_n (quasi-static:
+        """x := the predictor u_n + h v_n + h² a_n (dynamic) or u_n + h v_n (quasi-static:
         the continuation's secant; u_n from rest), or u_n for the linearized scheme."""
         self.problem.residual_norms.clear()
         self.u_n.vector.copy(self.x)
         if not linearized:
             self.x.axpy(h, self.v_n.vector)
             if self.problem.dynamic:
-                self.x.axpy(0.5 * h * h, self.a_n.vector)
+                self.x.axpy(h * h, self.a_n.vector)
 
     def first_newton_system(self, t: float, h: float):
         """(A, r): the Jacobian and the right-hand side −F of the first Newton iteration of
