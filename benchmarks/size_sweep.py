@@ -13,7 +13,7 @@ iterations per step (median over the steps, and the first step's), the cost of o
 iteration and its ratio to the bare matrix's, the per-model clocks (ms per step, ``newton``),
 and how far ``linearized``'s peak tendon force is from ``newton``'s. All cases of one call run
 one after the other on one core, so that the ratios come from one run. Writes
-DIR/size_sweep.json and DIR/size_sweep.md.
+DIR/size_sweep.json (cases not asked for are kept from it) and DIR/size_sweep.md.
 """
 
 from __future__ import annotations
@@ -123,13 +123,15 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "size_sweep.json"
+    stored = json.loads(path.read_text())["cases"] if path.exists() else {}
     table = {"machine": f"{platform.processor() or platform.machine()}, "
                         f"{time.strftime('%Y-%m-%d')}, one core, {args.repeats} repeats",
-             "cases": {}}
+             "cases": stored}  # the cases asked for are measured again, the others kept
     for arch in args.arch:
         for cells in args.cells:
             table["cases"][f"{arch}|{cells}"] = measure(arch, cells, args.repeats)
-            (args.out / "size_sweep.json").write_text(json.dumps(table, indent=1))
+            path.write_text(json.dumps(table, indent=1))
             write_markdown(table, args.out)
             print(f"{arch} {cells}: done", flush=True)
 
