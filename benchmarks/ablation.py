@@ -186,7 +186,10 @@ def _ratio(row, ref, key, shortening=False):
 
 
 def summarise(table: dict, arch: str, name: str, cells: int, n_offsets: int) -> dict | None:
-    """Mean / spread of the errors of one case on one grid over the shifts."""
+    """Mean / spread of the errors of one case on one grid over the shifts (None where the
+    case is not run on ``arch``)."""
+    if CASES[name].archs is not None and arch not in CASES[name].archs:
+        return None
     ref = table.get(_ref_key(arch, CASES[name].reference))
     if ref is None or ref["status"] != "ok":
         return None
