@@ -126,7 +126,7 @@ def test_dynamic_runs_settle_on_the_quasistatic_equilibrium(scheme):
         static.tendon_forces()["insertion"], rel=1e-4)
 
 
-def test_predictor_extrapolates_the_last_two_steps():
+def test_predictor_is_the_parabola_through_the_last_three_states():
     """Newton's dynamic predictor is u_n + Δt v_n + Δt² a_n, a_n = (v_n − v_{n−1}) / Δt the
     last step's change of velocity: after the first step from rest a_n = 0 (a prescribed
     ramp starts at once: v_1 − v_0 is an impulse); after the third it is the parabola
@@ -142,7 +142,7 @@ def test_predictor_extrapolates_the_last_two_steps():
         states.append(sim.u.x.array.copy())
         if k == 0:
             assert np.abs(st.a_n.x.array).max() == 0.0
-    u0, u1, u2, u3 = states
+    _, u1, u2, u3 = states
     assert np.abs(u3 - u2).max() > 0.0
     v2, v3 = (u2 - u1) / h, (u3 - u2) / h
     np.testing.assert_allclose(st.v_n.x.array, v3, rtol=0, atol=1e-12 * np.abs(v3).max())

@@ -14,6 +14,7 @@ import argparse
 import contextlib
 import os
 import sys
+import time
 from pathlib import Path
 
 
@@ -174,8 +175,6 @@ def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     if main_thread:
         previous = signal.signal(signal.SIGTERM, terminated)
-    import time
-
     started = time.time()
     try:
         return _main(argv)

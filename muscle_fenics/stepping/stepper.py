@@ -11,13 +11,11 @@ The residual M ü + C u̇ + f(u) = 0 is discretised by the step problem
   convergence from the predictor u_n + Δt v_n + Δt² a_n (``newton``; a_n = (v_n − v_{n−1})
   / Δt_{n−1}, the last accepted step's change of velocity, 0 from rest); v_{n+1} = u̇. With
   equal steps the predictor is 3 u_n − 3 u_{n−1} + u_{n−2}, the parabola through the last
-  three states (v_n, a backward difference, is the velocity half a step back). Measured on
-  the verification protocol (activation ramped 0 → 0.5 in 0.1 s), 656 hexes: Newton
-  iterations 184 → 152 (pennate, 3 per step instead of 5) and 148 → 127 (bipennate, 3 instead
-  of 4) against u_n + Δt v_n, and 168 / 128 with half the Δt² a_n term (docs/findings.md). The
-  first step from rest sets a_n = 0 (its change of velocity is an impulse where a prescribed
-  motion starts at once).
-  ``quasistatic``'s continuation keeps its secant predictor.
+  three states (v_n, a backward difference, is the velocity half a step back); on 656 hexes
+  of the verification protocol it takes 152 Newton iterations instead of u_n + Δt v_n's 184
+  (pennate) and 127 instead of 148 (bipennate; docs/findings.md). The first step from rest
+  sets a_n = 0 (its change of velocity is an impulse where a prescribed motion starts at
+  once). ``quasistatic``'s continuation keeps its secant predictor.
 
 Every step's SNES and KSP reasons are checked. A ``linearized`` step is also rejected when it
 leaves a residual more than ``max_residual_growth`` (3) times the one it started from (or than
