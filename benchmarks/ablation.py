@@ -110,6 +110,12 @@ CASES = {
     "matrix-shear-ghost-0": Case("matrix-shear without the ghost penalty",
                                  (*BASE, *MATRIX_SHEAR, "grid.ghost_penalty=0"), MATRIX_SHEAR,
                                  ("pennate",), component=1),
+    "fit-sheets": Case("the lattice's z node layers bent onto the aponeuroses (grid.fit_sheets: "
+                       "each sheet a node surface, so that no hex holds tissue on both sides "
+                       "of it)", (*BASE, "grid.fit_sheets=true")),
+    "align-fit-sheets": Case("align-sheets with the other sheets fitted too (grid.fit_sheets)",
+                             ("grid.align_sheets=true", "grid.fit_sheets=true"), (),
+                             ("bipennate",), True),
 }
 CELLS = (18, 30, 80, 150)
 SEED = 20261218

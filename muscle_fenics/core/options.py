@@ -154,6 +154,9 @@ class GridOptions:
     align_sheets: bool = setting(
         True, "put node planes on the flat aponeuroses normal to y or z (the bipennate "
         "central sheet): the lattice's shift along that axis is chosen for it")
+    fit_sheets: bool = setting(
+        False, "bend the lattice's y or z node layers onto the aponeuroses (curved, tilted) so "
+        "that each sheet is a node surface (muscle_fenics/discretise/fitting.py)")
     ghost_band: float = setting(
         0.5, "φ_full in (0, 1]: faces between hexes at least this full of material carry no "
         "ghost penalty (weight 1 − min φ / φ_full)", _fraction_in_half_open)

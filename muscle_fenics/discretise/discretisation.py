@@ -22,6 +22,7 @@ import dolfinx
 import numpy as np
 
 from muscle_fenics.core.options import GridOptions, ModelKind, ReferenceMesh, ReferenceOptions
+from muscle_fenics.discretise.fitting import fitted_node_shift, sheet_parts
 from muscle_fenics.discretise.grid import Grid, rasterise, rule_degree
 from muscle_fenics.laws.membrane import TriangleMesh, merge
 from muscle_fenics.model import architecture as arch
@@ -115,8 +116,15 @@ def raster_of(muscle: Muscle, options: GridOptions):
                     f"the {'xyz'[axis]} node planes sit on the flat aponeurosis at "
                     f"{'xyz'[axis]} = {c:.4g} m (grid.align_sheets = true): only the other "
                     "axes shift; set grid.align_sheets = false to shift it")
+    fit = None
+    if options.fit_sheets and muscle.membrane is not None:
+        sheet = muscle.membrane.sheet
+
+        def fit(origin, spacing, shape):
+            return fitted_node_shift(sheet, origin, spacing, shape)
+
     raster = rasterise(muscle.surface, options.cells, options.samples, muscle.is_tendon,
-                       planes, options.offset, tuple(rules), pinned, options.aspect)
+                       planes, options.offset, tuple(rules), pinned, options.aspect, fit)
     if raster.n_cells == 0 or not raster.material_volume > 0:
         raise DiscretisationError("grid.cells", options.cells,
                                   f"the lattice holds no material ({raster.n_cells} hexes)")
@@ -127,18 +135,9 @@ def planar_sheets(sheet: TriangleMesh, size: float) -> tuple[tuple[int, float], 
     """(axis, coordinate) of the sheet's connected parts that are planes normal to the y or
     the z axis (flat to 1e-6 of the muscle's size; the bipennate template's central
     aponeurosis), at most one per axis (the largest part)."""
-    import scipy.sparse
-    import scipy.sparse.csgraph
-
-    t = sheet.triangles
-    n = len(sheet.points)
-    rows = np.repeat(np.arange(len(t)), 3)
-    graph = scipy.sparse.coo_matrix((np.ones(rows.size), (rows, t.ravel())),
-                                    shape=(len(t), n)).tocsr()
-    _, label = scipy.sparse.csgraph.connected_components(graph @ graph.T, directed=False)
     best: dict[int, tuple[int, float]] = {}
-    for part in np.unique(label):
-        pts = sheet.points[np.unique(t[label == part])]
+    for part in sheet_parts(sheet):
+        pts = part.points
         for axis in (1, 2):
             if np.ptp(pts[:, axis]) <= 1e-6 * size and len(pts) > best.get(axis, (0, 0.0))[0]:
                 best[axis] = (len(pts), float(np.mean(pts[:, axis])))

@@ -64,6 +64,12 @@ def _subbox_samples(m: int, samples: int) -> np.ndarray:
     return out.reshape(m ** 3, samples ** 3, 3)
 
 
+def gauss_points(m: int) -> np.ndarray:
+    """The m³ Gauss points in [0, 1]³, in sub-box order."""
+    x, _ = gauss_1d(m)
+    return np.stack(np.meshgrid(x, x, x, indexing="ij"), -1).reshape(-1, 3)
+
+
 def subbox_weights(m: int) -> np.ndarray:
     """Gauss weight (volume share of the hex) of each sub-box, (m³,), in sub-box order."""
     _, w = gauss_1d(m)
@@ -91,6 +97,9 @@ class Raster:
     shape: tuple[int, int, int]
     cells: np.ndarray
     fractions: dict[int, np.ndarray]
+    node_shift: np.ndarray | None = None
+    """(nx + 1, ny + 1, nz + 1, 3) move of the lattice's nodes (the layers fitted to the
+    sheets, muscle_fenics/discretise/fitting.py), or None: the regular lattice."""
 
     @property
     def n_cells(self) -> int:
@@ -108,11 +117,30 @@ class Raster:
         """(n, 2): each hex's material fraction per tissue from the m-point rule (default: the
         finest held)."""
         m = max(self.rules) if m is None else m
-        return np.einsum("cgt,g->ct", self.fractions[m], subbox_weights(m))
+        v = self.point_volumes(m)
+        return np.einsum("cgt,cg->ct", self.fractions[m], v) / v.sum(axis=1)[:, None]
+
+    def point_volumes(self, m: int) -> np.ndarray:
+        """(n, m³) the volume w_g det J(ξ_g) of each Gauss point of the m-point rule in each
+        kept hex (the regular lattice: w_g |hex|), in sub-box order."""
+        w = subbox_weights(m)
+        if self.node_shift is None:
+            return np.tile(w * self.hex_volume, (self.n_cells, 1))
+        return w * _trilinear(self.corners(self.cells), gauss_points(m))[1]
+
+    def corners(self, ijk: np.ndarray) -> np.ndarray:
+        """(n, 8, 3) node positions of lattice hexes ``ijk`` (corner c = i + 2 j + 4 k)."""
+        nodes = ijk[:, None, :] + CORNERS[None]
+        x = self.origin + nodes * self.spacing
+        if self.node_shift is not None:
+            x = x + self.node_shift[nodes[..., 0], nodes[..., 1], nodes[..., 2]]
+        return x
 
     def material_volume_of(self, tissue: int | None = None, m: int | None = None) -> float:
-        f = self.cell_fractions(m)
-        return float((f.sum() if tissue is None else f[:, tissue].sum()) * self.hex_volume)
+        m = max(self.rules) if m is None else m
+        f = self.fractions[m]
+        f = f.sum(axis=2) if tissue is None else f[:, :, tissue]
+        return float(np.sum(f * self.point_volumes(m)))
 
     @property
     def material_volume(self) -> float:
@@ -123,6 +151,26 @@ class Raster:
         table = np.full(int(np.prod(self.shape)), -1, dtype=np.int64)
         table[np.ravel_multi_index(self.cells.T, self.shape)] = np.arange(self.n_cells)
         return table
+
+
+CORNERS = np.array([[i, j, k] for k in (0, 1) for j in (0, 1) for i in (0, 1)])
+"""The lattice offsets of a hex's 8 nodes (corner c = i + 2 j + 4 k)."""
+
+
+def _trilinear(corners: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (n, q, 3) and Jacobian determinants (n, q) of the trilinear maps of hexes
+    with ``corners`` (n, 8, 3) at reference points ``xi`` (q, 3) in [0, 1]³."""
+    c = CORNERS.astype(np.float64)
+    f = np.where(c[None] == 1, xi[:, None, :], 1.0 - xi[:, None, :])  # (q, 8, 3)
+    N = f.prod(axis=2)
+    sign = 2.0 * c - 1.0
+    dN = np.empty((len(xi), 8, 3))
+    for d in range(3):
+        others = [k for k in range(3) if k != d]
+        dN[..., d] = sign[None, :, d] * f[..., others[0]] * f[..., others[1]]
+    x = np.einsum("qn,cnd->cqd", N, corners)
+    jac = np.einsum("qne,cnd->cqde", dN, corners)
+    return x, np.linalg.det(jac)
 
 
 def _lattice(lo, hi, h, x_planes=None, offset=(0.0, 0.0, 0.0), aspect: float = 1.0
@@ -174,16 +222,24 @@ def _crossed_cells(surface, origin, spacing, shape) -> np.ndarray:
     return mask
 
 
-def _fractions(surface, tissue_of, origin, spacing, shape, samples, m):
+def _fractions(surface, tissue_of, origin, spacing, shape, samples, m, node_shift=None):
     """Per-sub-box, per-tissue fractions of the m-point rule for every lattice hex:
     (N, m³, 2), with the lattice indices (N, 3).
 
     Hexes the surface does not cross are wholly inside or outside: one inside test at the
     centre decides; only crossed hexes get the inside test at every sample. The tissue test
-    is made at every sample of every material hex.
+    is made at every sample of every material hex. Hexes with moved nodes (``node_shift``)
+    are sampled through their trilinear map and always tested sample by sample; their
+    fraction at Gauss point g is the sub-box's material volume (the samples weighted by the
+    map's Jacobian) over w_g det J(ξ_g), so that the quadrature integrates it exactly.
     """
     ijk = np.stack(np.meshgrid(*(np.arange(k) for k in shape), indexing="ij"), -1).reshape(-1, 3)
     crossed = _crossed_cells(surface, origin, spacing, shape)
+    moved = np.zeros(len(ijk), dtype=bool)
+    if node_shift is not None:
+        moved_node = np.any(node_shift != 0.0, axis=-1)
+        moved = np.any(moved_node[tuple((ijk[:, None, :] + CORNERS[None]).T)].T, axis=1)
+        crossed |= moved
     full = ~crossed
     full[full] = surface.inside(origin + (ijk[full] + 0.5) * spacing)
     ref = _subbox_samples(m, samples)  # (m³, S, 3)
@@ -191,9 +247,20 @@ def _fractions(surface, tissue_of, origin, spacing, shape, samples, m):
     out = np.zeros((len(ijk), n_b, 2))
     todo = np.flatnonzero(crossed | full)
     block = max(1, 400_000 // (n_b * n_s))
+    lattice = Raster(origin, spacing, shape, ijk[:0], {}, node_shift)
     for start in range(0, len(todo), block):
         rows = todo[start:start + block]
         flat = (origin + (ijk[rows][:, None, None, :] + ref[None]) * spacing).reshape(-1, 3)
+        weight = np.ones((len(rows), n_b, n_s))
+        bent = moved[rows]
+        if np.any(bent):
+            corners = lattice.corners(ijk[rows][bent])
+            x, det = _trilinear(corners, ref.reshape(-1, 3))
+            flat = flat.reshape(len(rows), -1, 3)
+            flat[bent] = x
+            flat = flat.reshape(-1, 3)
+            at_points = _trilinear(corners, gauss_points(m))[1]  # (bent, m³)
+            weight[bent] = det.reshape(-1, n_b, n_s) / at_points[:, :, None]
         inside = np.repeat(full[rows], n_b * n_s)
         test = ~inside
         inside[test] = surface.inside(flat[test])
@@ -201,8 +268,8 @@ def _fractions(surface, tissue_of, origin, spacing, shape, samples, m):
         tendon[inside] = tissue_of(flat[inside])
         inside = inside.reshape(len(rows), n_b, n_s)
         tendon = tendon.reshape(len(rows), n_b, n_s)
-        out[rows, :, 0] = (inside & ~tendon).mean(axis=2)
-        out[rows, :, 1] = tendon.mean(axis=2)
+        out[rows, :, 0] = (weight * (inside & ~tendon)).mean(axis=2)
+        out[rows, :, 1] = (weight * tendon).mean(axis=2)
     return ijk, out
 
 
@@ -216,6 +283,8 @@ def rasterise(
     rules: tuple[int, ...] = (2,),
     pinned: tuple[tuple[int, float], ...] = (),
     aspect: float = 1.0,
+    fit: typing.Callable[[np.ndarray, np.ndarray, tuple[int, int, int]], np.ndarray] | None
+    = None,
 ) -> Raster:
     """Rasterise ``surface`` into hexes.
 
@@ -227,7 +296,9 @@ def rasterise(
     hexes hold material; ``pinned``: (axis, coordinate) pairs, axis 1 or 2, whose coordinate
     must be a node plane: the lattice's shift along that axis is chosen for it (replacing
     ``offset``'s entry; an integer target's spacing is kept); ``aspect``: the hexes' x edge
-    over their y and z edges (an integer target).
+    over their y and z edges (an integer target); ``fit(origin, spacing, shape)``: the move
+    of the lattice's nodes (muscle_fenics/discretise/fitting.py), applied before the fractions
+    are sampled.
     """
     lo, hi = surface.bounds
     if isinstance(cells, tuple):
@@ -244,11 +315,16 @@ def rasterise(
                 offset[axis] = float(((unshifted[axis] - c) / h) % 1.0)
                 offset[axis] = 0.0 if offset[axis] > 1.0 - 1e-9 else offset[axis]
         origin, spacing, shape = _lattice(lo, hi, h, x_planes, tuple(offset), aspect)
+    shift = None if fit is None else fit(origin, spacing, shape)
+    if shift is not None and not np.any(shift):
+        shift = None
     fractions = {}
     for m in rules:
-        ijk, fractions[m] = _fractions(surface, tissue_of, origin, spacing, shape, samples, m)
+        ijk, fractions[m] = _fractions(surface, tissue_of, origin, spacing, shape, samples, m,
+                                       shift)
     keep = fractions[rules[0]].sum(axis=(1, 2)) > 0
-    return Raster(origin, spacing, shape, ijk[keep], {m: f[keep] for m, f in fractions.items()})
+    return Raster(origin, spacing, shape, ijk[keep], {m: f[keep] for m, f in fractions.items()},
+                  shift)
 
 
 def _count_cells(surface, lo, hi, h, x_planes, aspect=1.0) -> int:
@@ -289,6 +365,8 @@ class Grid:
         self.DG0 = dolfinx.fem.FunctionSpace(mesh, ("DG", 0))
         self.phi: dict[int, dict[str, dolfinx.fem.Function]] = {}
         rows, xq = self._cell_rows_and_points()
+        if raster.node_shift is not None:
+            _bend(mesh, raster)
         n_local = len(rows)
         for m in raster.rules:
             qe = ufl.FiniteElement("Quadrature", mesh.ufl_cell(), degree=rule_degree(m),
@@ -350,13 +428,19 @@ class Grid:
         return self.comm.allreduce(local)
 
 
+def _bend(mesh, raster: Raster) -> None:
+    """Move the mesh's nodes (on the lattice) by the raster's fitted node shift."""
+    x = mesh.geometry.x
+    node = np.rint((x - raster.origin) / raster.spacing).astype(np.int64)
+    x += raster.node_shift[node[:, 0], node[:, 1], node[:, 2]]
+
+
 def _build_mesh(comm, raster: Raster):
     import dolfinx
     import ufl
 
     if comm.rank == 0:
-        corners = np.array([[i, j, k] for k in (0, 1) for j in (0, 1) for i in (0, 1)])
-        node_ijk = (raster.cells[:, None, :] + corners[None]).reshape(-1, 3)
+        node_ijk = (raster.cells[:, None, :] + CORNERS[None]).reshape(-1, 3)
         node_shape = tuple(s + 1 for s in raster.shape)
         keys = np.ravel_multi_index(node_ijk.T, node_shape)
         unique, inverse = np.unique(keys, return_inverse=True)
