@@ -171,6 +171,11 @@ class GridOptions:
 
     def __post_init__(self):
         check_fields(self)
+        if isinstance(self.cells, tuple) and self.aspect != 1.0:
+            raise SettingError("aspect", self.aspect,
+                               f"shapes the hexes of a target count; cells = "
+                               f"{list(self.cells)} fixes the lattice itself (set aspect = 1 "
+                               "or give a target number of hexes)")
         if self.energy_sampling < 1.0 and self.volumetric != Volumetric.REDUCED:
             raise SettingError("energy_sampling", self.energy_sampling,
                                "samples Ψ_dev at the one volumetric point per hex: it needs "
