@@ -12,9 +12,9 @@ lattice's nodes along one axis:
   is a height field z_s(b, c) over the other two axes (b, c), its projection onto them not
   folded;
 - the part gets the node level k_s nearest its mean height (distinct from the levels of the
-  parts it overlaps, in the same order), and in every node column (b_i, c_j) its footprint
-  covers, that level's node moves to z_s(b_i, c_j); beyond the footprint the move d decays
-  linearly to zero over one cell;
+  parts it overlaps, in the same order), and in every node column (b_i, c_j) of the hexes it
+  passes through, that level's node moves to z_s(b_i, c_j) (beyond the footprint: the plane
+  of the nearest triangle); farther out the move decays linearly to zero over one cell;
 - the other nodes of the column move by the piecewise-linear interpolation, in level index,
   between the column's anchors (the fitted levels and the lattice's first and last level,
   which stay), so that the levels stay ordered: a column whose anchors would come closer than
@@ -87,6 +87,19 @@ class _Claim:
                       self.weight)
 
 
+def _on_plane(t3, qb, qc, axis: int):
+    """Barycentric coordinates (s, r) of the projected points (qb, qc) in the projected
+    triangle(s) ``t3`` ((3, 3) or (3, 3, n) for one triangle per point), and the height of
+    the triangle's plane there."""
+    b, c = [k for k in range(3) if k != axis]
+    d1, d2 = t3[1] - t3[0], t3[2] - t3[0]
+    det = d1[b] * d2[c] - d1[c] * d2[b]
+    rb, rc = qb - t3[0, b], qc - t3[0, c]
+    s = (rb * d2[c] - rc * d2[b]) / det
+    r = (d1[b] * rc - d1[c] * rb) / det
+    return s, r, t3[0, axis] + s * d1[axis] + r * d2[axis]
+
+
 def _heights(part: SheetPart, axis: int, cols_b: np.ndarray, cols_c: np.ndarray):
     """z_s at the node columns the projected part covers: (heights, covered) on the
     (n_b + 1, n_c + 1) column grid, or None if the projection folds."""
@@ -108,13 +121,8 @@ def _heights(part: SheetPart, axis: int, cols_b: np.ndarray, cols_c: np.ndarray)
         if not len(ib) or not len(ic):
             continue
         qb, qc = np.meshgrid(cols_b[ib], cols_c[ic], indexing="ij")
-        d1, d2 = t3[1] - t3[0], t3[2] - t3[0]
-        det = d1[b] * d2[c] - d1[c] * d2[b]
-        rb, rc = qb - t3[0, b], qc - t3[0, c]
-        s = (rb * d2[c] - rc * d2[b]) / det
-        r = (d1[b] * rc - d1[c] * rb) / det
+        s, r, z = _on_plane(t3, qb, qc, axis)
         inside = (s >= -1e-9) & (r >= -1e-9) & (s + r <= 1.0 + 1e-9)
-        z = t3[0, axis] + s * d1[axis] + r * d2[axis]
         sub = heights[np.ix_(ib, ic)]
         sub[inside] = z[inside]
         heights[np.ix_(ib, ic)] = sub
@@ -151,14 +159,8 @@ def _extrapolated(part: SheetPart, axis: int, cols_b, cols_c, heights, wanted) -
     i, j = np.nonzero(missing)
     q = np.stack([cols_b[i], cols_c[j]], -1)
     _, near = cKDTree(centre[:, [b, c]]).query(q)
-    t3 = tri[near]
-    d1, d2 = t3[:, 1] - t3[:, 0], t3[:, 2] - t3[:, 0]
-    det = d1[:, b] * d2[:, c] - d1[:, c] * d2[:, b]
-    rb, rc = q[:, 0] - t3[:, 0, b], q[:, 1] - t3[:, 0, c]
-    s = (rb * d2[:, c] - rc * d2[:, b]) / det
-    r = (d1[:, b] * rc - d1[:, c] * rb) / det
     out = heights.copy()
-    out[i, j] = t3[:, 0, axis] + s * d1[:, axis] + r * d2[:, axis]
+    out[i, j] = _on_plane(np.moveaxis(tri[near], 0, -1), q[:, 0], q[:, 1], axis)[2]
     return out
 
 
