@@ -224,32 +224,34 @@ def _mechanical_energy(sim, energy_form) -> float:
 
 
 @pytest.mark.skip_in_parallel
-@pytest.mark.parametrize("scheme", ["linearized", "newton"])
-def test_long_damped_run_keeps_its_energy_bounded(scheme):
-    """10⁴ steps (Δt = 1 ms, 10 s) of the parallel muscle after a sudden a = 0.5, damped by
-    α = 20 /s: with the activation constant, KE + stored energy (matrix, springs, the fibers'
-    fl potential) is a Lyapunov function of the semi-discrete system; backward Euler may add
-    O(Δt²) where the stiffness is negative (the fibers' fl), so it must stay bounded by its
-    first-step value, settle, and the run must end at the quasi-static equilibrium. The energy
-    is assembled as a SplitForm: one form mixing quadrature degrees is miscompiled by FFCx 0.5
-    (measured here: 1.85 J instead of 0.155 J; docs/findings.md)."""
+@pytest.mark.parametrize("scheme, steps", [("linearized", 10_000), ("newton", 3_000)])
+def test_long_damped_run_keeps_its_energy_bounded(scheme, steps):
+    """10⁴ steps (Δt = 1 ms, 10 s; `newton` 3·10³: the linearized scheme's single iteration
+    per step is the one that could accumulate an error) of the parallel muscle after a sudden
+    a = 0.5, damped by α = 20 /s: with the activation constant, KE + stored energy (matrix,
+    springs, the fibers' fl potential) is a Lyapunov function of the semi-discrete system;
+    backward Euler may add O(Δt²) where the stiffness is negative (the fibers' fl), so it must
+    stay bounded by its first-step value, settle, and the run must end at the quasi-static
+    equilibrium. The energy is assembled as a SplitForm: one form mixing quadrature degrees is
+    miscompiled by FFCx 0.5 (measured here: 1.85 J instead of 0.155 J; docs/findings.md)."""
     from muscle_fenics.core.petsc import SplitForm
 
     overrides = ["output.fields_every=0", "activation.constant=0.5", "solver.dt=0.001",
-                 "solver.t_end=10.0", "solver.rayleigh_mass=20.0", f"solver.scheme={scheme}"]
+                 f"solver.t_end={steps * 1e-3}", "solver.rayleigh_mass=20.0",
+                 f"solver.scheme={scheme}"]
     sim = build(load_scene(SCENES / "parallel.toml", overrides))
     energy = SplitForm(sim.stepper.physics.energy)
     E, forces = [], []
-    for k in range(10_000):
+    for k in range(steps):
         sim.stepper.advance(k * 1e-3, (k + 1) * 1e-3)
-        if k % 20 == 0 or k == 9_999:
+        if k % 20 == 0 or k == steps - 1:
             E.append(_mechanical_energy(sim, energy))
             forces.append(sim.tendon_forces()["insertion"])
     E, forces = np.array(E), np.array(forces)
     assert np.all(np.isfinite(E)) and np.all(np.isfinite(forces))
     rise = np.max(E[1:] - E[0]) / abs(E[0] - E[-1])
-    print(f"\n[envelope] 10⁴ damped steps ({scheme}): E {E[0]:.4g} → {E[-1]:.4g} J, largest rise "
-          f"above the first sample {100 * max(rise, 0):.2g} % of the drop, "
+    print(f"\n[envelope] {steps} damped steps ({scheme}): E {E[0]:.4g} → {E[-1]:.4g} J, "
+          f"largest rise above the first sample {100 * max(rise, 0):.2g} % of the drop, "
           f"force {forces[-1]:.4f} N, {sim.stepper.total_newton} Newton iterations")
     assert rise < 0.01  # bounded by its value after the activation step
     assert np.ptp(E[-50:]) < 1e-6 * abs(E[0] - E[-1])  # settled

@@ -32,6 +32,7 @@ def test_material_volume_within_one_percent_at_18_hexes(muscle):
     assert raster.material_volume == pytest.approx(surface.volume, rel=0.01)
 
 
+@pytest.mark.skip_in_parallel  # the raster is numpy, alike on every rank
 def test_material_volume_converges_with_sampling_density(muscle):
     _, surface, tissue = muscle
     samples = np.array([4, 8, 16, 32])
@@ -51,6 +52,7 @@ def test_tendon_volume_is_the_polygonal_cylinders(muscle):
     assert raster.material_volume_of(1) == pytest.approx(exact, rel=0.02)
 
 
+@pytest.mark.skip_in_parallel  # the raster is numpy, alike on every rank
 def test_cell_counts_follow_the_target(muscle):
     _, surface, tissue = muscle
     assert 400 <= rasterise(surface, 608, 2, tissue).n_cells <= 800

@@ -117,6 +117,7 @@ def _read_lines(path: Path):
     return m.points, seg
 
 
+@pytest.mark.skip_in_parallel  # two ranks: test_two_ranks_equal_serial
 @pytest.mark.parametrize("kind", ["similarity", "affine"])
 def test_known_transform_is_recovered(kind, tmp_path_factory):
     """A rotated, moved and uniformly scaled copy (or one stretched along the muscle's axes)
