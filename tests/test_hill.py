@@ -7,6 +7,8 @@ import pytest
 
 from muscle_fenics.laws.hill import POLE_FRACTION, ForceLength, ForceVelocity, HillLaw
 
+pytestmark = pytest.mark.skip_in_parallel  # the laws are numpy: alike on every rank
+
 
 def test_paper_formulas():
     law = HillLaw(force_velocity=ForceVelocity.PAPER)

@@ -8,6 +8,8 @@ import pytest
 from muscle_fenics.embedded.segments import segment_forces
 from muscle_fenics.laws.hill import HillLaw
 
+pytestmark = pytest.mark.skip_in_parallel  # the segment kernels are numpy: alike on every rank
+
 
 @pytest.mark.parametrize("dt", [None, 1e-2])
 def test_segment_tangent_by_central_differences(dt):

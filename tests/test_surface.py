@@ -9,6 +9,8 @@ from muscle_fenics.meshes.box import box_surface
 from muscle_fenics.meshes.cylinder import generalized_cylinder, radius_profile
 from muscle_fenics.model.surface import Surface, SurfaceError, load_surface, save_surface
 
+pytestmark = pytest.mark.skip_in_parallel  # surfaces are numpy: alike on every rank
+
 MUSCLE = dict(length=0.1, belly_radius=0.02, tendon_radius=0.0085, tendon_length=0.015)
 
 

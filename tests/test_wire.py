@@ -15,6 +15,8 @@ from muscle_fenics.laws.hill import ForceLength, HillLaw
 from muscle_fenics.laws.mtu import MuscleTendonUnit, integrate
 from muscle_fenics.model.tendon import matrix_youngs_modulus, spring_cross_section
 
+pytestmark = pytest.mark.skip_in_parallel  # the wire is numpy: alike on every rank
+
 F0 = 800.0
 
 
