@@ -230,6 +230,7 @@ def _apply(shift, claims, axis, origin, spacing, shape) -> None:
     n_levels = shape[axis]
     base = origin[axis] + np.arange(n_levels + 1) * h
     cols = claims[0].move.shape
+    b, c = [k for k in range(3) if k != axis]
     for i in range(cols[0]):
         for j in range(cols[1]):
             anchors = {0: base[0], n_levels: base[n_levels]}
@@ -244,7 +245,6 @@ def _apply(shift, claims, axis, origin, spacing, shape) -> None:
             levels = np.array(sorted(anchors))
             z = np.interp(np.arange(n_levels + 1), levels, [anchors[k] for k in levels])
             index = [slice(None)] * 3
-            b, c = [k for k in range(3) if k != axis]
             index[b], index[c] = i, j
             shift[tuple(index) + (axis,)] = z - base
 

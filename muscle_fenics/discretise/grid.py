@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from muscle_fenics.embedded.embedding import q1_shape
 from muscle_fenics.model.surface import Surface
 
 TISSUES = ("muscle", "tendon")
@@ -126,15 +127,9 @@ class Raster:
         w = subbox_weights(m)
         if self.node_shift is None:
             return np.tile(w * self.hex_volume, (self.n_cells, 1))
-        return w * _trilinear(self.corners(self.cells), gauss_points(m))[1]
+        corners = _corners(self.origin, self.spacing, self.node_shift, self.cells)
+        return w * _trilinear(corners, gauss_points(m))[1]
 
-    def corners(self, ijk: np.ndarray) -> np.ndarray:
-        """(n, 8, 3) node positions of lattice hexes ``ijk`` (corner c = i + 2 j + 4 k)."""
-        nodes = ijk[:, None, :] + CORNERS[None]
-        x = self.origin + nodes * self.spacing
-        if self.node_shift is not None:
-            x = x + self.node_shift[nodes[..., 0], nodes[..., 1], nodes[..., 2]]
-        return x
 
     def material_volume_of(self, tissue: int | None = None, m: int | None = None) -> float:
         m = max(self.rules) if m is None else m
@@ -160,17 +155,20 @@ CORNERS = np.array([[i, j, k] for k in (0, 1) for j in (0, 1) for i in (0, 1)])
 def _trilinear(corners: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Positions (n, q, 3) and Jacobian determinants (n, q) of the trilinear maps of hexes
     with ``corners`` (n, 8, 3) at reference points ``xi`` (q, 3) in [0, 1]³."""
-    c = CORNERS.astype(np.float64)
-    f = np.where(c[None] == 1, xi[:, None, :], 1.0 - xi[:, None, :])  # (q, 8, 3)
-    N = f.prod(axis=2)
-    sign = 2.0 * c - 1.0
-    dN = np.empty((len(xi), 8, 3))
-    for d in range(3):
-        others = [k for k in range(3) if k != d]
-        dN[..., d] = sign[None, :, d] * f[..., others[0]] * f[..., others[1]]
+    N, dN = q1_shape(xi)  # the corner order of CORNERS (x fastest)
     x = np.einsum("qn,cnd->cqd", N, corners)
     jac = np.einsum("qne,cnd->cqde", dN, corners)
     return x, np.linalg.det(jac)
+
+
+def _corners(origin, spacing, node_shift, ijk: np.ndarray) -> np.ndarray:
+    """(n, 8, 3) node positions of lattice hexes ``ijk`` (corner c = i + 2 j + 4 k), moved by
+    ``node_shift`` (None: the regular lattice)."""
+    nodes = ijk[:, None, :] + CORNERS[None]
+    x = origin + nodes * spacing
+    if node_shift is not None:
+        x = x + node_shift[nodes[..., 0], nodes[..., 1], nodes[..., 2]]
+    return x
 
 
 def _lattice(lo, hi, h, x_planes=None, offset=(0.0, 0.0, 0.0), aspect: float = 1.0
@@ -247,14 +245,13 @@ def _fractions(surface, tissue_of, origin, spacing, shape, samples, m, node_shif
     out = np.zeros((len(ijk), n_b, 2))
     todo = np.flatnonzero(crossed | full)
     block = max(1, 400_000 // (n_b * n_s))
-    lattice = Raster(origin, spacing, shape, ijk[:0], {}, node_shift)
     for start in range(0, len(todo), block):
         rows = todo[start:start + block]
         flat = (origin + (ijk[rows][:, None, None, :] + ref[None]) * spacing).reshape(-1, 3)
         weight = np.ones((len(rows), n_b, n_s))
         bent = moved[rows]
         if np.any(bent):
-            corners = lattice.corners(ijk[rows][bent])
+            corners = _corners(origin, spacing, node_shift, ijk[rows][bent])
             x, det = _trilinear(corners, ref.reshape(-1, 3))
             flat = flat.reshape(len(rows), -1, 3)
             flat[bent] = x
