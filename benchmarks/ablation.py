@@ -116,6 +116,11 @@ CASES = {
     "align-fit-sheets": Case("align-sheets with the other sheets fitted too (grid.fit_sheets)",
                              ("grid.align_sheets=true", "grid.fit_sheets=true"), (),
                              ("bipennate",), True),
+    "triquadratic": Case("triquadratic hexes on the same lattice (grid.degree = 2: Ψ_dev at "
+                         "3×3×3 points, Ψ_vol at 2×2×2; 3.5× the dofs)",
+                         (*BASE, "grid.degree=2")),
+    "align-triquadratic": Case("align-sheets with triquadratic hexes", (
+        "grid.align_sheets=true", "grid.degree=2"), (), ("bipennate",), True),
 }
 CELLS = (18, 30, 80, 150)
 SEED = 20261218

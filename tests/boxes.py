@@ -7,16 +7,19 @@ from muscle_fenics.config.scene import scene_from_dict
 
 
 def box_scene(tissue="muscle", stretch=1.2, cells=(3, 1, 1), kind="roller",
-              volumetric="reduced", steps=4, sampling=1.0):
+              volumetric="reduced", steps=4, sampling=1.0, degree=1):
     """Quasi-static stretch of the box in ``steps`` load steps (``sampling``: the grid's
-    energy sampling)."""
+    energy sampling; ``degree``: trilinear or triquadratic hexes)."""
     return scene_from_dict({
         "geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
         "grid": {"cells": list(cells), "volumetric": volumetric,
-                 "energy_sampling": sampling},
+                 "energy_sampling": sampling, "degree": degree},
         "materials": {"matrix": tissue},
         "boundary": {"kind": kind, "stretch": stretch},
-        "solver": {"scheme": "quasistatic", "dt": 1.0 / steps, "t_end": 1.0},
+        # a fresh factorisation per Newton iteration: above 500 dofs the kept one's GMRES
+        # fails on the clamped block's large load steps (24 × 8 × 8: 132 Newton iterations
+        # and 3 cut-backs against 33, the same force to 1e-13)
+        "solver": {"scheme": "quasistatic", "dt": 1.0 / steps, "t_end": 1.0, "pc_lag": 1},
     })
 
 

@@ -23,6 +23,10 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if marker in item.keywords:
             item.add_marker(skip)
+    # the long tests first: pytest-xdist hands tests out in this order, and a long one drawn
+    # last keeps one worker busy after the other has finished (the same order on every
+    # worker and rank: a stable sort of the collection)
+    items.sort(key=lambda item: "slow" not in item.keywords)
 
 
 @pytest.fixture

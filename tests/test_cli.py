@@ -143,6 +143,7 @@ def test_wire_model_cli(tmp_path):
     assert (tmp_path / "elastic" / "wire.csv").is_file()
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 def test_bench_quick_writes_the_trade(tmp_path):
     """``muscle-fenics bench --quick`` (shortened protocol): rows with the contract keys, the
@@ -162,6 +163,7 @@ def test_bench_quick_writes_the_trade(tmp_path):
     assert "| reference" in (tmp_path / "bench.md").read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monkeypatch,
                                                                   capsys):

@@ -32,6 +32,7 @@ def test_fig3_demo_quick(tmp_path):
     assert (tmp_path / "fig3.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 def test_verification_suite_quick(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "verification.py"),
@@ -47,6 +48,7 @@ def test_verification_suite_quick(tmp_path):
     assert "| embedded 18 |" in md and "| reference ogrid 14.5 mm |" in md
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 def test_register_rectus_femoris_demo_quick(tmp_path):
     """The registration demo: the bipennate model onto the shipped target, then the burst on
@@ -66,6 +68,7 @@ def test_register_rectus_femoris_demo_quick(tmp_path):
         assert (tmp_path / "registration" / name).is_file(), name
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 def test_fig4_demo_quick(tmp_path):
     """The transverse stiffness rises with activation (parallel, a = 0, 0.5, 1), the secant

@@ -223,6 +223,7 @@ def _mechanical_energy(sim, energy_form) -> float:
     return total
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("scheme, steps", [("linearized", 10_000), ("newton", 3_000)])
 def test_long_damped_run_keeps_its_energy_bounded(scheme, steps):

@@ -34,6 +34,7 @@ def _start(out):
     return proc
 
 
+@pytest.mark.slow
 def test_a_folder_in_use_is_refused_and_released_after(tmp_path):
     out = tmp_path / "o"
     first = _start(out)

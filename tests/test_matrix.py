@@ -50,12 +50,13 @@ def _numpy_energy(Fn, law):
             + law.C11 * a * b + 0.5 * law.K * (J - 1) ** 2)
 
 
+@pytest.mark.parametrize("degree", [1, 2])
 @pytest.mark.parametrize("volumetric", ["reduced", "full"])
 @pytest.mark.parametrize("tissue, stretch", [
     ("muscle", 1.3), ("muscle", 0.8), ("tendon", 1.1), ("tendon", 0.9),
 ])
-def test_uniaxial_stretch_matches_the_closed_form(tissue, stretch, volumetric):
-    scene = box_scene(tissue, stretch, volumetric=volumetric)
+def test_uniaxial_stretch_matches_the_closed_form(tissue, stretch, volumetric, degree):
+    scene = box_scene(tissue, stretch, volumetric=volumetric, degree=degree)
     sim = solve(scene)
     P11, mu = uniaxial(stretch, LAWS[tissue])
     area = 0.01 * 0.01

@@ -114,6 +114,7 @@ def test_p2_tetrahedra_match_the_uniaxial_closed_form(tissue, stretch, comm):
     assert sim.disc.summary.n_cells > 50
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 @pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
 def test_reference_on_two_ranks_gives_the_serial_forces(tmp_path):
@@ -214,6 +215,7 @@ def test_ogrid_conforms_to_the_sheets_and_the_junctions():
     assert np.all(tendon.min(axis=1) == tendon.max(axis=1))
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 @pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
 def test_ogrid_reference_on_two_ranks_gives_the_serial_forces(tmp_path):

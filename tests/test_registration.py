@@ -165,6 +165,7 @@ def test_known_transform_is_recovered(kind, tmp_path_factory):
         assert np.max(np.linalg.norm(e1 - e0, axis=1)) < 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 def test_identity_registration_gives_the_generic_force(tmp_path):
     """Registered onto itself, the personalised scene (surface file, tendon surfaces, fiber,
@@ -192,6 +193,7 @@ def test_identity_registration_gives_the_generic_force(tmp_path):
                       rtol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parallel_only
 def test_two_ranks_equal_serial(tmp_path_factory):
     """The registration on COMM_WORLD (two ranks under mpirun) and on COMM_SELF give the same
@@ -250,6 +252,7 @@ def test_bad_targets_exit_2_with_one_line(case, tmp_path):
         assert "1e+03×" in lines[0] or "1000×" in lines[0], lines[0]
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 def test_far_target_works_with_prealignment(tmp_path):
     from muscle_fenics.config.describe import make_surface

@@ -103,6 +103,7 @@ def _wait_rows(out, n, proc, timeout=180):
     raise AssertionError(f"the run did not write {n} rows (exit {proc.poll()})")
 
 
+@pytest.mark.slow
 @pytest.mark.skip_in_parallel
 def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(tmp_path):
     scene = str(SCENES / "bipennate.toml")
@@ -150,6 +151,7 @@ def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(
     assert summary["resumed_at_s"] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cells", [18, 150], ids=["fresh-LU", "reused-LU"])
 def test_resume_recomputes_the_tail_to_the_same_forces(cells, comm, tmp_out):
     """Serial and on 2 ranks: a finished run with checkpoints, its tail recomputed from the

@@ -52,6 +52,9 @@ BAD = [
     ("energy sampling out of range", "[grid]\nenergy_sampling = 0.0", "grid.energy_sampling"),
     ("energy sampling, full volumetric rule",
      "[grid]\nenergy_sampling = 0.5\nvolumetric = 'full'", "grid.energy_sampling = 0.5"),
+    ("energy sampling on triquadratic hexes", "[grid]\nenergy_sampling = 0.5\ndegree = 2",
+     "grid.energy_sampling = 0.5"),
+    ("grid degree 3", "[grid]\ndegree = 3", "grid.degree"),
     ("aspect with a fixed lattice", "[geometry]\nkind = 'box'\n[grid]\ncells = [3, 1, 1]\n"
      "aspect = 0.5", "grid.aspect = 0.5"),
     ("ghost band out of range", "[grid]\nghost_band = 1.5", "grid.ghost_band = 1.5"),

@@ -35,6 +35,7 @@ def _forces(scene, sets, out):
     return MPI.COMM_WORLD.bcast(f, root=0), summary, sim
 
 
+@pytest.mark.slow
 def test_a_reused_factorisation_gives_the_fresh_one_s_solution(tmp_out):
     """300 hexes (≈ 1 600 dofs, above REUSE_ABOVE): the factorisation is reused and rebuilt
     by the iteration count; the converged forces equal those of pc_lag = 1."""
@@ -181,6 +182,7 @@ def test_the_mixed_split_eliminates_to_the_reference_jacobian():
     assert out["iterations"] < 60  # the augmented split's Schur preconditioner works
 
 
+@pytest.mark.slow
 def test_the_mixed_form_converges_to_the_displacement_forms_solution_in_fewer_iterations(
         tmp_out):
     """The reference under a sudden activation (a = 0.3 from t = 0, the bipennate O-grid at

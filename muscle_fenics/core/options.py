@@ -42,8 +42,9 @@ class ModelKind(str, enum.Enum):
 class Volumetric(str, enum.Enum):
     """How the volumetric term K/2 (J-1)² is integrated on the hexes.
 
-    ``reduced``: selective reduced integration, the volumetric term at one point per hex, the
-    deviatoric one at the full rule (locking-free, the default); ``full``: everything at the
+    ``reduced``: selective reduced integration, the volumetric term at one point per
+    trilinear hex (2×2×2 per triquadratic one), the deviatoric one at the full rule
+    (locking-free, the default); ``full``: everything at the
     deviatoric rule (the plain penalty; locks for K ≫ C10; kept for comparison).
     """
 
@@ -128,8 +129,8 @@ def _fraction_in_half_open(v):
 @dataclass(frozen=True, slots=True)
 class GridOptions:
     """The rasterised hexahedral grid of the embedded model (``[grid]``). The displacement
-    is trilinear (triquadratic hexes on the lattice were measured worse and 20–50× slower:
-    docs/findings.md); the ghost penalty is muscle_fenics/embedded/ghost.py, energy sampling
+    is trilinear or triquadratic (``degree``; docs/findings.md, "Triquadratic hexes on the
+    lattice"); the ghost penalty is muscle_fenics/embedded/ghost.py, energy sampling
     muscle_fenics/physics/matrix.py."""
 
     cells: int | tuple[int, int, int] = setting(
@@ -138,9 +139,13 @@ class GridOptions:
     samples: int = setting(
         8, "sub-samples per direction in each Gauss point's sub-box (volume fractions)",
         between(1, 32))
+    degree: int = setting(
+        1, "displacement degree on the hexes: 1 (trilinear) | 2 (triquadratic: Ψ_dev at 3×3×3 "
+        "points, Ψ_vol at 2×2×2; 3.5× the dofs of the same lattice, far more accurate per "
+        "hex for pennate muscles)", one_of(1, 2))
     quadrature_points: int = setting(
-        2, "Gauss points per direction of the deviatoric energy: 2 | 3 (finer in cut hexes)",
-        one_of(2, 3))
+        2, "Gauss points per direction of the deviatoric energy: 2 | 3 (finer in cut hexes; "
+        "triquadratic hexes always take 3)", one_of(2, 3))
     volumetric: Volumetric = setting(Volumetric.REDUCED, "reduced (locking-free) | full")
     offset: tuple[float, float, float] = setting(
         (0.0, 0.0, 0.0), "shift of the lattice, in fractions of a cell per axis, each in [0, 1)",
@@ -176,6 +181,10 @@ class GridOptions:
                                f"shapes the hexes of a target count; cells = "
                                f"{list(self.cells)} fixes the lattice itself (set aspect = 1 "
                                "or give a target number of hexes)")
+        if self.energy_sampling < 1.0 and self.degree != 1:
+            raise SettingError("energy_sampling", self.energy_sampling,
+                               "samples Ψ_dev at the trilinear hex's mean strain: it needs "
+                               "degree = 1")
         if self.energy_sampling < 1.0 and self.volumetric != Volumetric.REDUCED:
             raise SettingError("energy_sampling", self.energy_sampling,
                                "samples Ψ_dev at the one volumetric point per hex: it needs "
@@ -183,15 +192,17 @@ class GridOptions:
 
     @property
     def deviatoric_points(self) -> int:
-        """Gauss points per direction of Ψ_dev."""
-        return self.quadrature_points
+        """Gauss points per direction of Ψ_dev (at least degree + 1: the triquadratic hex's
+        stiffness is exact for affine stress fields with 3)."""
+        return max(self.quadrature_points, self.degree + 1)
 
     @property
     def volumetric_points(self) -> int:
-        """Gauss points per direction of Ψ_vol (1 for the one-point rule)."""
+        """Gauss points per direction of Ψ_vol: ``reduced``, one per hex (trilinear) or 2×2×2
+        (triquadratic: eight volume constraints on its 81 dofs, the Q2/P1-like pair)."""
         if self.volumetric == Volumetric.FULL:
             return self.deviatoric_points
-        return 1
+        return self.degree
 
 
 class ReferenceMesh(str, enum.Enum):

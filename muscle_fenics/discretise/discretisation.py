@@ -2,8 +2,8 @@
 numerical options → a :class:`Discretisation` (mesh, displacement space, where the matrix
 energy is integrated and how the supports and the fibers are represented).
 
-- ``embedded``: the rasterised lattice (muscle_fenics/discretise/grid.py), trilinear hexes, volume
-  fractions at the deviatoric and volumetric Gauss rules, the
+- ``embedded``: the rasterised lattice (muscle_fenics/discretise/grid.py), trilinear or triquadratic
+  hexes (``grid.degree``), volume fractions at the deviatoric and volumetric Gauss rules, the
   fibers, springs and sheets embedded as discrete elements, the tendon extremities held by
   embedded anchors (the lattice does not conform to them);
 - ``reference``: the conforming tetrahedral mesh of the same surface (muscle_fenics/
@@ -147,7 +147,7 @@ def planar_sheets(sheet: TriangleMesh, size: float) -> tuple[tuple[int, float], 
 def _embedded(muscle: Muscle, options: GridOptions, comm) -> Discretisation:
     raster = raster_of(muscle, options)
     grid = Grid(comm, raster)
-    V = dolfinx.fem.VectorFunctionSpace(grid.mesh, ("Lagrange", 1))
+    V = dolfinx.fem.VectorFunctionSpace(grid.mesh, ("Lagrange", options.degree))
     m_d, m_v = options.deviatoric_points, options.volumetric_points
     phi_v = grid.phi_cell if m_v == 1 else grid.phi[m_v]
     quadrature = MaterialQuadrature(grid.mesh, rule_degree(m_d), grid.phi[m_d],
