@@ -168,14 +168,15 @@ def test_bench_quick_writes_the_trade(tmp_path):
 def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monkeypatch,
                                                                   capsys):
     """--tolerance calibrates against the reference once (then from the cache) and runs the
-    coarsest candidate grid whose force time-course error is within the tolerance; that error
-    bounds the peak-force error (|max|F| − max|F_ref|| ≤ max|F − F_ref|); another window is
-    another calibration."""
+    coarsest candidate grid of a degree whose force time-course error is within the
+    tolerance; that error bounds the peak-force error (|max|F| − max|F_ref|| ≤ max|F −
+    F_ref|); another window is another calibration."""
     from muscle_fenics.apps import autores
     from muscle_fenics.apps.autores import choose
 
     monkeypatch.setenv("MUSCLE_FENICS_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(autores, "CANDIDATES", (1, 18, 40, 80))  # the suite's time budget
+    monkeypatch.setattr(autores, "TRIQUADRATIC", (18,))
     tol = 0.15  # the shortened protocol (a 20 ms ramp) is no accuracy test: the mechanism is
     args = ["run", str(SCENES / "parallel.toml"), "--quiet", "--tolerance", str(tol),
             "--set", "solver.t_end=0.02", "--set", "reference.cell_size=0.014",
@@ -188,12 +189,14 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
     table = json.loads(table_file.read_text())
     row, _ = choose(table, tol)
     coarser = [r for r in table["rows"] if r["n_cells"] is not None
-               and r["n_cells"] < row["n_cells"]]
+               and r["degree"] == row["degree"] and r["n_cells"] < row["n_cells"]]
     assert row["error"] <= tol and all(r["error"] > tol for r in coarser)
     assert all(r["peak_error"] <= r["error"] + 1e-12 for r in table["rows"] if r["error"])
+    assert [r["degree"] for r in table["rows"] if r["error"] is not None] == [1] * 4 + [2]
     assert table["t_end_s"] == 0.02
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["n_cells"] == row["n_cells"]
+    assert summary["displacement_degree"] == row["degree"]
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     assert "cached" in capsys.readouterr().out
     assert main([*args, "--calibrate-until", "0.01", "--out", str(tmp_path / "w")]) == 0
@@ -204,6 +207,28 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
                    "--out", str(tmp_path / "c"), "--set", "solver.t_end=0.01",
                    "--set", "reference.cell_size=0.014", "--set", "activation.constant=0.0"])
     assert status == 2 and "nothing to calibrate against" in capsys.readouterr().err
+
+
+def test_auto_resolution_takes_the_cheaper_of_the_degrees_coarsest_grids():
+    """Per degree the coarsest grid within the tolerance; of those the one that cost less
+    per step in the calibration; none within: the most accurate."""
+    from muscle_fenics.apps.autores import choose
+
+    def row(cells, degree, error, ms):
+        return {"grid_cells": cells, "degree": degree, "n_cells": cells, "peak_N": 1.0,
+                "error": error, "ms_per_step": ms}
+
+    table = {"reference_peak_N": 1.0, "reference_cells": 9, "reference_cell_size_m": 0.006,
+             "t_end_s": 0.2, "rows": [
+                 row(20, 1, 0.08, 5.0), row(170, 1, 0.029, 60.0), row(650, 1, 0.02, 400.0),
+                 row(20, 2, 0.02, 230.0), row(40, 2, 0.01, 900.0),
+                 {"grid_cells": 80, "degree": 2, "n_cells": None, "peak_N": None,
+                  "error": None, "message": "failed"}]}
+    assert choose(table, 0.03)[0]["n_cells"] == 170  # Q1 170 hexes: 60 ms, Q2 20: 230 ms
+    chosen, why = choose(table, 0.025)
+    assert (chosen["n_cells"], chosen["degree"]) == (20, 2) and "grid.degree = 2" in why
+    chosen, why = choose(table, 0.005)
+    assert (chosen["n_cells"], chosen["degree"]) == (40, 2) and "no candidate" in why
 
 
 @pytest.mark.skip_in_parallel

@@ -118,12 +118,17 @@ def test_wire_needs_an_architecture():
 
 @pytest.mark.skip_in_parallel
 @pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
-def test_fibers_on_two_ranks_give_the_serial_forces(tmp_path):
-    args = ["run", str(SCENES / "bipennate.toml"), "--quiet", "--set", "solver.t_end=0.05",
+@pytest.mark.parametrize("arch, grid", [
+    ("bipennate", ["--set", "solver.t_end=0.05"]),
+    ("pennate", ["--set", "solver.t_end=0.02", "--set", "grid.degree=2"]),
+], ids=["bipennate-trilinear", "pennate-triquadratic"])
+def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, tmp_path):
+    args = ["run", str(SCENES / f"{arch}.toml"), "--quiet", *grid,
             "--set", "activation.constant=0.3", "--set", "fibers.segments_per_fiber=6"]
     s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
     assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-8, atol=1e-9 * np.abs(s[:, 2]).max())
-    assert summary["n_fibers"] == 150 and "fibers" in summary["models"]
+    assert summary["n_fibers"] > 100 and "fibers" in summary["models"]
+    assert summary["displacement_degree"] == (2 if "grid.degree=2" in grid else 1)
 
 
 @pytest.mark.parametrize("arch", ["parallel", "pennate", "bipennate"])

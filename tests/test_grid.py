@@ -6,7 +6,7 @@ import dolfinx
 import numpy as np
 import pytest
 import ufl
-from conftest import raster_for
+from conftest import SCENES, raster_for
 
 from muscle_fenics.config.describe import make_surface, tissue_classifier
 from muscle_fenics.config.scene import scene_from_dict
@@ -200,3 +200,22 @@ def test_flat_aponeuroses_get_node_planes(cells):
                                                           "grid.offset=[0.0, 0.0, 0.3]"]))
     with pytest.raises(DiscretisationError, match="grid.offset"):
         raster_of(shifted.muscle, shifted.grid)
+
+
+def test_triquadratic_lattice_gives_every_node_mass(comm):
+    """On triquadratic hexes a cut hex may hold material only at 3×3×3 points on its
+    mid-planes, where all but one of each node's 1D factors vanish: lumped point by point, its
+    own nodes got no mass and the Jacobian was singular (this shifted 27-hex bipennate
+    lattice: 36 massless dofs). Lumped with each hex's mean fraction, every dof has mass and
+    the total is ρ times the material volume."""
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import load_scene
+
+    sim = build(load_scene(SCENES / "bipennate.toml", [
+        "grid.degree=2", "grid.cells=18", "grid.align_sheets=false",
+        "grid.offset=[0.0, 0.973, 0.676]", "solver.scheme=newton"]))
+    mass = sim.stepper.problem.mass.array
+    assert comm.allreduce(int(np.sum(mass <= 0.0))) == 0
+    total = comm.allreduce(float(np.sum(mass))) / 3.0
+    volume = sim.disc.summary.material_volume
+    assert total == pytest.approx(sim.muscle.density * volume, rel=1e-3)

@@ -3,13 +3,17 @@
 ``muscle-fenics run SCENE --tolerance 0.02 [--calibrate-until T]`` calibrates once per scene:
 the scene is run with its own physics — its activation, Δt and materials, with ``newton`` and
 to min(t_end, T) (T = 0.2 s by default; ``--calibrate-until 0``: the whole t_end) — on the fine
-reference (``reference.cell_size``) and on the embedded grids ``grid.cells`` ∈ CANDIDATES. The
+reference (``reference.cell_size``) and on the embedded grids ``grid.cells`` ∈ CANDIDATES
+(trilinear) and ∈ TRIQUADRATIC (``grid.degree = 2``). The
 error of a grid is its force time course's: max_t |F(t) − F_ref(t)| / max_t |F_ref| over the
 window (F_ref interpolated at the grid's step times), which bounds the peak-force error too.
 The table goes to ``calibration-HASH.json`` in the cache folder (``$MUSCLE_FENICS_CACHE``,
 default ``~/.cache/muscle_fenics``), HASH covering the scene's physics (everything but the
-grid, solver scheme and output keys) and the window. The coarsest candidate whose error is
-below the tolerance is chosen (the finest if none is), and the run uses it. The coarse error
+grid, solver scheme and output keys), the window and the candidates. Per degree the coarsest
+candidate whose error is below the tolerance qualifies; of the (at most two) qualifying grids
+the one whose calibration run cost less per step is chosen (the triquadratic hex costs
+≈ 5× a trilinear one of the same lattice per dof: hexes and dofs do not rank the two); if
+none qualifies, the most accurate candidate. The run uses it. The coarse error
 is not monotone in the hex count (README "The trade"), hence a measured table rather than a
 rate; a window shorter than the run can pick a grid that is lucky only early on.
 """
@@ -23,7 +27,10 @@ import os
 from pathlib import Path
 
 CANDIDATES = (1, 18, 40, 80, 150, 300, 608)
-"""``grid.cells`` tried (1 to 640 hexes on the typical muscle)."""
+"""``grid.cells`` tried with trilinear hexes (1 to 640 hexes on the typical muscle)."""
+TRIQUADRATIC = (18, 40)
+"""``grid.cells`` tried with ``grid.degree = 2`` (20–46 hexes; from ≈ 170 triquadratic hexes
+a step costs more than the reference's, docs/findings.md)."""
 CALIBRATION_END = 0.2
 
 
@@ -36,8 +43,10 @@ def cache_dir() -> Path:
 
 
 def physics_key(scene) -> str:
-    """A hash of what the calibration depends on (not the grid, scheme, output)."""
+    """A hash of what the calibration depends on (not the grid, scheme, output; the
+    candidate grids)."""
     d = dataclasses.asdict(scene)
+    d["candidates"] = [list(CANDIDATES), list(TRIQUADRATIC)]
     for k in ("grid", "output", "path"):
         d.pop(k, None)
     d["solver"] = {k: v for k, v in d["solver"].items()
@@ -79,15 +88,18 @@ def calibrate(scene_path: Path, overrides: list[str], comm,
         raise CalibrationError(f"the reference's peak tendon force up to t = {end} s is "
                                f"{peak_ref:.3g} N: nothing to calibrate against (no activation?)")
     rows = []
-    for cells in CANDIDATES:
+    for degree, cells in [*((1, c) for c in CANDIDATES), *((2, c) for c in TRIQUADRATIC)]:
+        grid = {"grid_cells": cells, "degree": degree}
         try:
-            r = _run(scene_path, common + [f"grid.cells={cells}"], comm)
+            r = _run(scene_path, common + [f"grid.cells={cells}", f"grid.degree={degree}"],
+                     comm)
             F_ref = np.interp(r["times"], ref["times"], ref["forces"])
             error = float(np.max(np.abs(np.asarray(r["forces"]) - F_ref))) / peak_ref
-            rows.append({"grid_cells": cells, "n_cells": r["n_cells"], "peak_N": r["peak_N"],
+            rows.append({**grid, "n_cells": r["n_cells"], "n_dofs": r["n_dofs"],
+                         "peak_N": r["peak_N"], "ms_per_step": r["ms_per_step"],
                          "peak_error": abs(r["peak_N"] - peak_ref) / peak_ref, "error": error})
         except Exception as exc:  # a failed candidate is a row, not a crash
-            rows.append({"grid_cells": cells, "n_cells": None, "peak_N": None, "error": None,
+            rows.append({**grid, "n_cells": None, "peak_N": None, "error": None,
                          "message": f"{type(exc).__name__}: {exc}"})
     table = {"reference_peak_N": peak_ref, "reference_cells": ref["n_cells"],
              "reference_cell_size_m": scene.reference.cell_size, "t_end_s": end, "rows": rows}
@@ -98,26 +110,35 @@ def calibrate(scene_path: Path, overrides: list[str], comm,
     return table
 
 
+def _hexes(r: dict) -> str:
+    return f"{r['n_cells']}{' Q2' if r.get('degree', 1) == 2 else ''}"
+
+
 def choose(table: dict, tolerance: float) -> tuple[dict, str]:
-    """(row, explanation) of the coarsest candidate within ``tolerance``."""
-    ok = [r for r in table["rows"] if r["error"] is not None and r["error"] <= tolerance]
-    if ok:
-        row = min(ok, key=lambda r: r["n_cells"])
-        why = (f"the coarsest grid within {100 * tolerance:g} %: force time course within "
+    """(row, explanation) of the chosen candidate: per degree the coarsest within
+    ``tolerance``, of those the one cheaper per step (module docstring)."""
+    done = [r for r in table["rows"] if r["error"] is not None]
+    if not done:
+        raise CalibrationError("every candidate grid failed: " + "; ".join(
+            f"{r['grid_cells']}: {r.get('message', '')}" for r in table["rows"]))
+    coarsest = {}
+    for r in done:
+        d = r.get("degree", 1)
+        if r["error"] <= tolerance and (d not in coarsest
+                                        or r["n_cells"] < coarsest[d]["n_cells"]):
+            coarsest[d] = r
+    if coarsest:
+        row = min(coarsest.values(), key=lambda r: r.get("ms_per_step", 0.0))
+        why = (f"the cheapest grid within {100 * tolerance:g} %: force time course within "
                f"{100 * row['error']:.2f} % of the reference's peak "
                f"({table['reference_peak_N']:.4g} N; its own peak {row['peak_N']:.4g} N)")
     else:
-        done = [r for r in table["rows"] if r["error"] is not None]
-        if not done:
-            raise CalibrationError("every candidate grid failed: " + "; ".join(
-                f"{r['grid_cells']}: {r.get('message', '')}" for r in table["rows"]))
-        row = max(done, key=lambda r: r["n_cells"])
-        why = (f"no candidate is within {100 * tolerance:g} %; the finest has "
+        row = min(done, key=lambda r: r["error"])
+        why = (f"no candidate is within {100 * tolerance:g} %; the most accurate has "
                f"{100 * row['error']:.2f} %")
-    errors = ", ".join(f"{r['n_cells']}: {100 * r['error']:.1f} %" for r in table["rows"]
-                       if r["error"] is not None)
+    errors = ", ".join(f"{_hexes(r)}: {100 * r['error']:.1f} %" for r in done)
     src = f"cached {table['cached']}" if table.get("cached") else "calibrated now"
-    return row, (f"grid.cells = {row['grid_cells']} ({row['n_cells']} hexes), {why}; "
-                 f"errors by hexes {errors} ({src}, reference {table['reference_cells']} "
-                 f"cells of {1e3 * table['reference_cell_size_m']:g} mm, t_end "
-                 f"{table['t_end_s']} s)")
+    return row, (f"grid.cells = {row['grid_cells']}, grid.degree = {row.get('degree', 1)} "
+                 f"({row['n_cells']} hexes), {why}; errors by hexes {errors} ({src}, "
+                 f"reference {table['reference_cells']} cells of "
+                 f"{1e3 * table['reference_cell_size_m']:g} mm, t_end {table['t_end_s']} s)")

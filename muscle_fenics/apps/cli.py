@@ -42,8 +42,9 @@ def _parser() -> argparse.ArgumentParser:
                           "causal chain of the scene's [activation.emg] (a live amplifier or a "
                           "replay tool)")
     run.add_argument("--tolerance", type=float, default=None,
-                     help="pick the coarsest grid whose tendon force time course is within "
-                          "this fraction of the reference's peak (calibrated once, cached)")
+                     help="pick the cheapest grid (trilinear or triquadratic) whose tendon force "
+                          "time course is within this fraction of the reference's peak "
+                          "(calibrated once, cached)")
     run.add_argument("--calibrate-until", type=float, default=0.2, metavar="SECONDS",
                      help="the calibration window for --tolerance: t <= min(t_end, SECONDS); "
                           "0: the whole t_end (default 0.2)")
@@ -436,7 +437,7 @@ def _wire(args, p) -> None:
 
 
 def _auto_resolution(args):
-    """``--tolerance``: the scene on the coarsest calibrated grid within it."""
+    """``--tolerance``: the scene on the cheapest calibrated grid within it."""
     from mpi4py import MPI
 
     from muscle_fenics.apps.autores import CalibrationError, calibrate, choose
@@ -453,7 +454,8 @@ def _auto_resolution(args):
         raise _Refused(f"{args.scene}: --tolerance {args.tolerance}: {exc}") from None
     if MPI.COMM_WORLD.rank == 0:
         print(f"auto-resolution: {why}", flush=True)
-    return load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}"])
+    return load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}",
+                                   f"grid.degree={row.get('degree', 1)}"])
 
 
 def _live_feed(args, scene):
