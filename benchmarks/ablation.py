@@ -121,6 +121,9 @@ CASES = {
                          (*BASE, "grid.degree=2")),
     "align-triquadratic": Case("align-sheets with triquadratic hexes", (
         "grid.align_sheets=true", "grid.degree=2"), (), ("bipennate",), True),
+    "align-fit-triquadratic": Case("align-fit-sheets with triquadratic hexes", (
+        "grid.align_sheets=true", "grid.fit_sheets=true", "grid.degree=2"), (),
+        ("bipennate",), True),
 }
 CELLS = (18, 30, 80, 150)
 SEED = 20261218

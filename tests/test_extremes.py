@@ -237,7 +237,10 @@ def test_long_damped_run_keeps_its_energy_bounded(scheme, steps):
     miscompiled by FFCx 0.5 (measured here: 1.85 J instead of 0.155 J; docs/findings.md)."""
     from muscle_fenics.core.petsc import SplitForm
 
-    overrides = ["output.fields_every=0", "activation.constant=0.5", "solver.dt=0.001",
+    # the coarsest lattice (grid.cells = 1: one belly hex and the tendons'): the scheme is
+    # under test, not the grid
+    overrides = ["grid.cells=1", "output.fields_every=0", "activation.constant=0.5",
+                 "solver.dt=0.001",
                  f"solver.t_end={steps * 1e-3}", "solver.rayleigh_mass=20.0",
                  f"solver.scheme={scheme}"]
     sim = build(load_scene(SCENES / "parallel.toml", overrides))
@@ -257,7 +260,8 @@ def test_long_damped_run_keeps_its_energy_bounded(scheme, steps):
     assert rise < 0.01  # bounded by its value after the activation step
     assert np.ptp(E[-50:]) < 1e-6 * abs(E[0] - E[-1])  # settled
     static = build(load_scene(SCENES / "parallel.toml", [
-        "output.fields_every=0", "activation.ramp={t0=0.0, t1=0.05, a0=0.0, a1=0.5}",
+        "grid.cells=1", "output.fields_every=0",
+        "activation.ramp={t0=0.0, t1=0.05, a0=0.0, a1=0.5}",
         "solver.scheme=quasistatic"]))
     for k in range(6):
         static.stepper.advance(0.01 * k, 0.01 * (k + 1))

@@ -46,6 +46,32 @@ def test_affine_fields_carry_no_penalty(muscle):
     assert comm.allreduce(float(np.abs(b).max()), op=max_op()) > 1e-6
 
 
+def test_quadratic_fields_carry_no_penalty_on_triquadratic_hexes():
+    """On triquadratic hexes the penalty includes the jump of the second derivatives: a global
+    quadratic field (continuous first and constant second derivatives) carries none, a
+    quadratic field bent at a lattice plane does."""
+    sim = build(load_scene(SCENES / "parallel.toml", ["grid.cells=40", "grid.degree=2"]))
+    V = sim.disc.V
+    g = _penalty(sim)
+    comm = V.mesh.comm
+    u = dolfinx.fem.Function(V)
+    u.interpolate(lambda X: np.stack([X[0] ** 2 + X[1] * X[2], 3 * X[1] ** 2 - X[0] * X[1],
+                                      X[2] ** 2 + 0.5 * X[0]]))
+    b = np.zeros_like(u.x.array)
+    g.add_residual(b, StepState(u.x.array, u.x.array, None, 0.0))
+    smooth = comm.allreduce(float(np.abs(b).max()), op=max_op())
+    # bent at the node plane x = X_k: the first derivatives stay continuous there, the second
+    # jump
+    nodes = np.unique(np.round(sim.disc.mesh.geometry.x[:, 0], 9))
+    plane = comm.allreduce(float(nodes[len(nodes) // 2]), op=max_op())
+    u.interpolate(lambda X: np.stack([np.maximum(X[0] - plane, 0.0) ** 2, 0 * X[0],
+                                      0 * X[0]]))
+    b[:] = 0.0
+    g.add_residual(b, StepState(u.x.array, u.x.array, None, 0.0))
+    bent = comm.allreduce(float(np.abs(b).max()), op=max_op())
+    assert smooth < 1e-9 * bent and bent > 1e-6, (smooth, bent)
+
+
 def max_op():
     from mpi4py import MPI
 

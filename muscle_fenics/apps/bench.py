@@ -3,7 +3,8 @@
 One protocol for every model (also the verification suite's, benchmarks/verification.py): the
 shipped scene of the architecture, both tendon ends fixed, isometric, activation ramped
 0 → 0.5 in 0.1 s and held to 0.2 s. The sweep runs the embedded model over grid resolutions,
-schemes (``linearized`` / ``newton``), time steps and segments per fiber, and the fine
+schemes (``linearized`` / ``newton``), time steps, segments per fiber and trilinear or
+triquadratic hexes, and the fine
 reference once; each case runs in its own process (so that its peak memory is its own), is
 repeated, and reports
 
@@ -251,6 +252,9 @@ def sweep(quick: bool) -> list[tuple[str, list[str]]]:
                                                           "grid.quadrature_points=3"]),
                   ("18 cells, linearized, lattice not aligned",
                    [*lin, "grid.align_tendons=false"])]
+        cases += [(f"{c} cells, triquadratic, {s}", [f"grid.cells={c}", "grid.degree=2",
+                                                     f"solver.scheme={s}"])
+                  for c in (18, 30) for s in ("linearized", "newton")]
     return cases
 
 

@@ -16,7 +16,10 @@ help. Burman's ghost penalty does (Burman 2010, "Ghost penalty", C. R. Acad. Sci
 
 so that a weakly held node follows its neighbours. w_F vanishes between hexes at least half
 full; [∇u] vanishes for every affine field (rigid motions, homogeneous strains), so the term
-leaves them exact. It is quadratic in u: its matrix G is assembled once, the residual is G u.
+leaves them exact. On triquadratic hexes the jump of the second derivatives is penalised too,
+h² γ w_F |[∇∇u]|² (Burman's h^{2j−1} scaling of the j-th normal derivative's jump): the first
+derivatives' jump leaves a cut hex's mid-side nodes free to bulge where its material is a
+sliver. It is quadratic in u: its matrix G is assembled once, the residual is G u.
 Measured on the 88-hex pennate muscle (verification protocol): 4 Newton iterations per 5 ms
 step and no cut-back (γ/(μ0 h) = 0.3, φ_full = 0.5; 3.5 with 1 and w_F = 1 − min φ), against
 11 and half the steps cut back without; the parallel muscle's peak force moves by ≤ 0.7 % on
@@ -50,9 +53,11 @@ class GhostPenalty:
         du, v = ufl.TrialFunction(V), ufl.TestFunction(V)
         w = ufl.max_value(0.0, 1.0 - ufl.min_value(fraction("+"), fraction("-")) / full)
         gamma = scale * shear_modulus * spacing
-        form = dolfinx.fem.form(gamma * w * ufl.inner(ufl.jump(ufl.grad(du)),
-                                                      ufl.jump(ufl.grad(v))) * ufl.dS,
-                                jit_params=mp.JIT_PARAMS)
+        integrand = ufl.inner(ufl.jump(ufl.grad(du)), ufl.jump(ufl.grad(v)))
+        if V.ufl_element().degree() >= 2:  # the jump of the second derivatives, h² × that
+            integrand += spacing**2 * ufl.inner(ufl.jump(ufl.grad(ufl.grad(du))),
+                                                ufl.jump(ufl.grad(ufl.grad(v))))
+        form = dolfinx.fem.form(gamma * w * integrand * ufl.dS, jit_params=mp.JIT_PARAMS)
         self.G = dolfinx.fem.petsc.assemble_matrix(form)
         self.G.assemble()
         self.V = V
