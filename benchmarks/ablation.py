@@ -119,6 +119,10 @@ CASES = {
     "triquadratic": Case("triquadratic hexes on the same lattice (grid.degree = 2: Ψ_dev at "
                          "3×3×3 points, Ψ_vol at 2×2×2; 3.5× the dofs)",
                          (*BASE, "grid.degree=2")),
+    "triquadratic-ghost-first": Case("triquadratic with the ghost penalty on the first "
+                                     "derivatives' jump only (grid.ghost_second_derivatives "
+                                     "= false)", (*BASE, "grid.degree=2",
+                                                  "grid.ghost_second_derivatives=false")),
     "align-triquadratic": Case("align-sheets with triquadratic hexes", (
         "grid.align_sheets=true", "grid.degree=2"), (), ("bipennate",), True),
     "align-fit-triquadratic": Case("align-fit-sheets with triquadratic hexes", (

@@ -254,7 +254,7 @@ def sweep(quick: bool) -> list[tuple[str, list[str]]]:
                    [*lin, "grid.align_tendons=false"])]
         cases += [(f"{c} cells, triquadratic, {s}", [f"grid.cells={c}", "grid.degree=2",
                                                      f"solver.scheme={s}"])
-                  for c in (18, 30) for s in ("linearized", "newton")]
+                  for c in (30, 80) for s in ("linearized", "newton")]
     return cases
 
 

@@ -310,7 +310,8 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     gp = plan.grid.ghost_penalty
     if disc.cut_cells and gp > 0:
         vector_terms.append(ghost.on_discretisation(disc, muscle.laws["muscle"].shear_modulus,
-                                                    gp, plan.grid.ghost_band))
+                                                    gp, plan.grid.ghost_band,
+                                                    plan.grid.ghost_second_derivatives))
         models.append("ghost_penalty")
     loads = []
     if boundary.has_point_loads:

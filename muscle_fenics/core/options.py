@@ -162,6 +162,10 @@ class GridOptions:
     fit_sheets: bool = setting(
         False, "bend the lattice's y or z node layers onto the aponeuroses (curved, tilted) so "
         "that each sheet is a node surface (muscle_fenics/discretise/fitting.py)")
+    ghost_second_derivatives: bool = setting(
+        True, "on triquadratic hexes, penalise the jump of the second derivatives too "
+        "(h² γ w_F |[∇∇u]|²; without it the mid-side nodes of sliver hexes are held by "
+        "nothing)")
     ghost_band: float = setting(
         0.5, "φ_full in (0, 1]: faces between hexes at least this full of material carry no "
         "ghost penalty (weight 1 − min φ / φ_full)", _fraction_in_half_open)

@@ -48,13 +48,14 @@ class GhostPenalty:
     name = "ghost_penalty"
 
     def __init__(self, V, fraction, shear_modulus: float, spacing: float,
-                 scale: float = GHOST_PENALTY, full: float = FULL):
-        """``fraction``: the DG0 material fraction of the cells; ``full``: φ_full."""
+                 scale: float = GHOST_PENALTY, full: float = FULL, second: bool = True):
+        """``fraction``: the DG0 material fraction of the cells; ``full``: φ_full;
+        ``second``: on triquadratic hexes, the second derivatives' jump too."""
         du, v = ufl.TrialFunction(V), ufl.TestFunction(V)
         w = ufl.max_value(0.0, 1.0 - ufl.min_value(fraction("+"), fraction("-")) / full)
         gamma = scale * shear_modulus * spacing
         integrand = ufl.inner(ufl.jump(ufl.grad(du)), ufl.jump(ufl.grad(v)))
-        if V.ufl_element().degree() >= 2:  # the jump of the second derivatives, h² × that
+        if second and V.ufl_element().degree() >= 2:  # the second derivatives' jump, × h²
             integrand += spacing**2 * ufl.inner(ufl.jump(ufl.grad(ufl.grad(du))),
                                                 ufl.jump(ufl.grad(ufl.grad(v))))
         form = dolfinx.fem.form(gamma * w * integrand * ufl.dS, jit_params=mp.JIT_PARAMS)
@@ -111,11 +112,11 @@ class GhostPenalty:
         A.setValuesBlockedIJV(indptr, indices, values.reshape(-1), addv=mp.ADD, rowmap=rowmap)
 
 
-def on_discretisation(disc, shear_modulus: float, scale: float, full: float = FULL
-                      ) -> GhostPenalty:
+def on_discretisation(disc, shear_modulus: float, scale: float, full: float = FULL,
+                      second: bool = True) -> GhostPenalty:
     """The ghost penalty of a discretisation's cut cells, their material fraction the sum of
     the tissues' cell fractions."""
     fraction = dolfinx.fem.Function(disc.cells.DG0)
     fraction.x.array[:] = sum(f.x.array for f in disc.cells.phi_cell.values())
-    return GhostPenalty(disc.V, fraction, shear_modulus, disc.spacing, scale, full)
+    return GhostPenalty(disc.V, fraction, shear_modulus, disc.spacing, scale, full, second)
 
