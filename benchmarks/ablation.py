@@ -125,11 +125,9 @@ CASES = {
                                                   "grid.ghost_second_derivatives=false")),
     "align-triquadratic": Case("align-sheets with triquadratic hexes", (
         "grid.align_sheets=true", "grid.degree=2"), (), ("bipennate",), True),
-    "align-fit-triquadratic": Case("align-fit-sheets with triquadratic hexes", (
-        "grid.align_sheets=true", "grid.fit_sheets=true", "grid.degree=2"), (),
-        ("bipennate",), True),
 }
 CELLS = (18, 30, 80, 150)
+ARCHS = ("pennate", "bipennate")
 SEED = 20261218
 
 
@@ -192,7 +190,9 @@ def run(out: Path, archs, cases, cells, n_offsets: int, jobs: int, rerun: bool) 
     todo.sort(key=lambda t: "reference" not in t[0])  # the references first: the longest
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         list(pool.map(one, todo))
-    write_markdown(table, out, archs, cases, cells, n_offsets)
+    # the report covers every case the table holds, not only those of this call
+    write_markdown(table, out, sorted(set(ARCHS) | set(archs), key=ARCHS.index),
+                   list(CASES), sorted(set(CELLS) | set(cells)), n_offsets)
     return table
 
 
@@ -280,7 +280,7 @@ def write_markdown(table: dict, out: Path, archs, cases, cells, n_offsets: int) 
         for name in cases:
             for c in cells:
                 s = summarise(table, arch, name, c, n_offsets)
-                if s is None:
+                if s is None or not (s["runs"] or s["failed"]):  # not run
                     continue
                 if not s["runs"]:
                     lines.append(f"| {name} | {c} | | | all {s['failed']} failed | | | | | | "
@@ -343,7 +343,7 @@ def _fifths(profile) -> list[float]:
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, default=Path("docs"))
-    parser.add_argument("--arch", nargs="+", default=["pennate", "bipennate"])
+    parser.add_argument("--arch", nargs="+", default=list(ARCHS), choices=list(ARCHS))
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--cells", nargs="+", type=int, default=list(CELLS))
     parser.add_argument("--offsets", type=int, default=8)
