@@ -131,6 +131,8 @@ def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, tmp_path):
     assert summary["displacement_degree"] == (2 if "grid.degree=2" in grid else 1)
 
 
+# the schemes' physics, one rank (on two: test_fibers_on_two_ranks_give_the_serial_forces)
+@pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("arch", ["parallel", "pennate", "bipennate"])
 def test_linearized_follows_newton_on_the_verification_ramp(arch):
     """One Newton iteration per step (fv linearised about the last step's rates) against

@@ -19,6 +19,8 @@ PATCH = ('boundary.loads=[{kind = "patch", position = [0.05, 0.02, 0.0], radius 
          'force = [0.0, 2.0, 0.0]}]')
 
 
+# continuation's physics, one rank (on two: test_quasistatic_patch_on_two_ranks_equals_serial)
+@pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("scene", ["parallel", "pennate", "bipennate"])
 def test_full_activation_from_rest_in_one_output_step(scene, tmp_out):
     """What plain cut-backs could not do (the activation 0 → 1 does not shrink with Δt):
@@ -33,6 +35,7 @@ def test_full_activation_from_rest_in_one_output_step(scene, tmp_out):
     assert 0.1 * summary["F0_N"] < summary["final_tendon_force_N"] < summary["F0_N"]
 
 
+@pytest.mark.skip_in_parallel  # as above
 def test_continuation_reaches_the_damped_dynamic_equilibrium(tmp_out):
     """The quasi-static answer at a = 1 against `newton` with mass damping (α = 50 /s) run
     for 3 s from rest, settled: the same state to 1e-5."""

@@ -183,6 +183,8 @@ def test_the_mixed_split_eliminates_to_the_reference_jacobian():
 
 
 @pytest.mark.slow
+# the mixed form on two ranks: the references' two-rank tests (tests/test_reference.py)
+@pytest.mark.skip_in_parallel
 def test_the_mixed_form_converges_to_the_displacement_forms_solution_in_fewer_iterations(
         tmp_out):
     """The reference under a sudden activation (a = 0.3 from t = 0, the bipennate O-grid at

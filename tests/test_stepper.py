@@ -107,6 +107,8 @@ def test_a_run_that_cannot_recover_fails_cleanly_and_keeps_its_rows(tmp_path):
     assert np.all(np.isfinite(values))
 
 
+# the schemes' physics, one rank (on two: tests/test_cli.py, tests/test_fibers.py)
+@pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("scheme", ["linearized", "newton"])
 def test_dynamic_runs_settle_on_the_quasistatic_equilibrium(scheme):
     """The shipped demo (transverse pull, damped): after the load stops growing, both backward
