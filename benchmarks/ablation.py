@@ -123,6 +123,11 @@ CASES = {
                                      "derivatives' jump only (grid.ghost_second_derivatives "
                                      "= false)", (*BASE, "grid.degree=2",
                                                   "grid.ghost_second_derivatives=false")),
+    "enhanced-strain": Case("trilinear hexes with 9 incompatible modes each, condensed per "
+                            "hex (grid.enhanced_strain, Simo–Armero)",
+                            (*BASE, "grid.enhanced_strain=true")),
+    "align-enhanced-strain": Case("align-sheets with enhanced strain", (
+        "grid.align_sheets=true", "grid.enhanced_strain=true"), (), ("bipennate",), True),
     "align-triquadratic": Case("align-sheets with triquadratic hexes", (
         "grid.align_sheets=true", "grid.degree=2"), (), ("bipennate",), True),
 }

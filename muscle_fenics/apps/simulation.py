@@ -37,6 +37,7 @@ from muscle_fenics.embedded.fibers import Fibers, TendonSprings
 from muscle_fenics.forms.active_fiber import active_virtual_work
 from muscle_fenics.model.muscle import FiberModel, Muscle
 from muscle_fenics.physics.boundary import Boundary, LoadRegionError, PointLoadError
+from muscle_fenics.physics.enhanced import EnhancedStrain
 from muscle_fenics.physics.loads import Loads
 from muscle_fenics.physics.matrix import TISSUES, Matrix
 from muscle_fenics.run import checkpoint
@@ -78,6 +79,7 @@ class Simulation:
     fibers: Fibers | None = None
     membrane: Membrane | None = None
     warnings: list[str] = field(default_factory=list)
+    matrix: Matrix | None = None
 
     @property
     def muscle(self) -> Muscle:
@@ -267,7 +269,14 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     disc = discretise(muscle, plan.model, plan.grid, plan.reference, comm)
     V = disc.V
     u = dolfinx.fem.Function(V, name="displacement")
-    matrix = Matrix(disc.quadrature, muscle.laws)
+    enhanced = None
+    if plan.grid.enhanced_strain and plan.model == ModelKind.EMBEDDED:
+        q = disc.quadrature
+        enhanced = EnhancedStrain(disc.mesh, disc.summary.spacing, q.density(), q.measures()[0])
+    matrix = Matrix(disc.quadrature, muscle.laws,
+                    None if enhanced is None else enhanced.gradient)
+    if enhanced is not None:
+        enhanced.condense(u, matrix.energy_parts(u)["deviatoric"])
     held = "tendon" if muscle.tendon_planes is not None else "muscle"
     boundary = Boundary(muscle.supports, V, u, disc.holding, muscle.surface, disc.spacing,
                         3.0 * muscle.laws[held].shear_modulus, disc.embed_tolerance)
@@ -277,6 +286,9 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     models = ["matrix"]
     warnings: list[str] = list(muscle.activation.warnings)
     vector_terms = []
+    if enhanced is not None:
+        vector_terms.append(enhanced)
+        models.append("enhanced_strain")
     fibers = None
     loads_now = Loads(muscle.activation, boundary, disc.mesh)
     continuum = None
@@ -339,6 +351,7 @@ def assemble(plan: Plan, comm=None) -> Simulation:
         forms_name="matrix" if continuum is None else "matrix+fibers",
         loads_at=loads_now.at, apply_loads=loads_now.apply, rest_loads=np.array(Loads.REST),
         linearisation=linearisation,
+        state_hooks=[] if enhanced is None else [enhanced],
     )
     if physics.external_energy is not None:
         models.append("area_loads")
@@ -347,7 +360,7 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     stepper = Stepper(physics, plan.solver, plan.dt)
     boundary.update(0.0)
     return Simulation(plan, disc, u, boundary, stepper, models, time.perf_counter() - t0,
-                      loads_now, fibers, membrane, warnings)
+                      loads_now, fibers, membrane, warnings, matrix)
 
 
 def _continuum_fibers(disc: Discretisation, fm: FiberModel, u, a_t):
