@@ -55,6 +55,9 @@ class Case:
     component: int = 0
     """The insertion force's component compared: 0, the tendon force (x, over time); 1, the
     y reaction at the end (a sheared muscle)."""
+    retired: str | None = None
+    """The commit whose option the case measured, for a case whose option was removed after
+    the measurement: its stored rows are reported, it is not run again."""
 
 
 BASE = ("grid.align_sheets=false",)
@@ -124,10 +127,12 @@ CASES = {
                                      "= false)", (*BASE, "grid.degree=2",
                                                   "grid.ghost_second_derivatives=false")),
     "enhanced-strain": Case("trilinear hexes with 9 incompatible modes each, condensed per "
-                            "hex (grid.enhanced_strain, Simo–Armero)",
-                            (*BASE, "grid.enhanced_strain=true")),
-    "align-enhanced-strain": Case("align-sheets with enhanced strain", (
-        "grid.align_sheets=true", "grid.enhanced_strain=true"), (), ("bipennate",), True),
+                            "hex (grid.enhanced_strain of commit 760450d, Simo–Armero; removed: "
+                            "it barely helps and is unstable in compression)",
+                            (*BASE, "grid.enhanced_strain=true"), retired="760450d"),
+    "align-enhanced-strain": Case("align-sheets with enhanced strain (removed, as above)", (
+        "grid.align_sheets=true", "grid.enhanced_strain=true"), (), ("bipennate",), True,
+        retired="760450d"),
     "align-triquadratic": Case("align-sheets with triquadratic hexes", (
         "grid.align_sheets=true", "grid.degree=2"), (), ("bipennate",), True),
 }
@@ -168,7 +173,7 @@ def run(out: Path, archs, cases, cells, n_offsets: int, jobs: int, rerun: bool) 
     for arch in archs:
         for name in cases:
             case = CASES[name]
-            if case.archs is not None and arch not in case.archs:
+            if case.archs is not None and arch not in case.archs or case.retired:
                 continue
             rk = _ref_key(arch, case.reference)
             if rk not in table and rk not in [t[0] for t in todo]:

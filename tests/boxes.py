@@ -7,14 +7,13 @@ from muscle_fenics.config.scene import scene_from_dict
 
 
 def box_scene(tissue="muscle", stretch=1.2, cells=(3, 1, 1), kind="roller",
-              volumetric="reduced", steps=4, sampling=1.0, degree=1, enhanced=False):
+              volumetric="reduced", steps=4, sampling=1.0, degree=1):
     """Quasi-static stretch of the box in ``steps`` load steps (``sampling``: the grid's
-    energy sampling; ``degree``: trilinear or triquadratic hexes; ``enhanced``: enhanced
-    assumed strain)."""
+    energy sampling; ``degree``: trilinear or triquadratic hexes)."""
     return scene_from_dict({
         "geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
         "grid": {"cells": list(cells), "volumetric": volumetric,
-                 "energy_sampling": sampling, "degree": degree, "enhanced_strain": enhanced},
+                 "energy_sampling": sampling, "degree": degree},
         "materials": {"matrix": tissue},
         "boundary": {"kind": kind, "stretch": stretch},
         # a fresh factorisation per Newton iteration: above 500 dofs the kept one's GMRES

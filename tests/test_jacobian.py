@@ -1,8 +1,8 @@
 """The assembled SNES Jacobian against central finite differences of the SNES residual, for
 every scheme (matrix, lumped inertia, Rayleigh damping, loads, Dirichlet rows, fibers, tendon
-springs, membranes, anchors, the ghost penalty) and every discretisation (trilinear grids
-with 2- and 3-point rules, triquadratic and enhanced-strain grids, shifted lattices, P2
-tetrahedra, the Q2 O-grid)."""
+springs, membranes, anchors, the ghost penalty) and every discretisation (trilinear
+grids with 2- and 3-point rules, triquadratic grids, shifted lattices, P2 tetrahedra, the Q2
+O-grid)."""
 
 from __future__ import annotations
 
@@ -44,13 +44,10 @@ FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
                    "grid.ghost_penalty=0", *FIBERS]),
     ("pennate", ["grid.degree=2", "grid.offset=[0.0, 0.3, 0.6]", "grid.align_sheets=false",
                  "membrane.transverse_modulus=0", "solver.scheme=newton", *FIBERS]),
-    ("pennate", ["grid.enhanced_strain=true", "grid.offset=[0.0, 0.3, 0.6]",
-                 "grid.align_sheets=false", "membrane.transverse_modulus=0",
-                 "solver.scheme=newton", *FIBERS]),
 ], ids=["quasistatic", "newton-rayleigh", "linearized-full", "parallel-quasistatic",
         "bipennate-newton", "bipennate-fv-none", "pennate-paper-fv", "bipennate-membrane",
         "reference-p2-tetrahedra", "reference-q2-ogrid", "grid-27-points-shifted",
-        "svk-membrane-no-ghost", "grid-q2-shifted", "grid-enhanced-strain-shifted"])
+        "svk-membrane-no-ghost", "grid-q2-shifted"])
 def test_jacobian_matches_central_differences(scene, overrides):
     # the O-grid's shell cells are 0.7 mm thick at the tendons: state and differences scaled
     # down there (the differences' truncation error grows as the cube of eps over cell size)

@@ -55,8 +55,6 @@ BAD = [
     ("energy sampling on triquadratic hexes", "[grid]\nenergy_sampling = 0.5\ndegree = 2",
      "grid.energy_sampling = 0.5"),
     ("grid degree 3", "[grid]\ndegree = 3", "grid.degree"),
-    ("enhanced strain on triquadratic hexes", "[grid]\nenhanced_strain = true\ndegree = 2",
-     "grid.enhanced_strain = True"),
     ("aspect with a fixed lattice", "[geometry]\nkind = 'box'\n[grid]\ncells = [3, 1, 1]\n"
      "aspect = 0.5", "grid.aspect = 0.5"),
     ("ghost band out of range", "[grid]\nghost_band = 1.5", "grid.ghost_band = 1.5"),

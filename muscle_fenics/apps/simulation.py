@@ -37,7 +37,6 @@ from muscle_fenics.embedded.fibers import Fibers, TendonSprings
 from muscle_fenics.forms.active_fiber import active_virtual_work
 from muscle_fenics.model.muscle import FiberModel, Muscle
 from muscle_fenics.physics.boundary import Boundary, LoadRegionError, PointLoadError
-from muscle_fenics.physics.enhanced import EnhancedStrain
 from muscle_fenics.physics.loads import Loads
 from muscle_fenics.physics.matrix import TISSUES, Matrix
 from muscle_fenics.run import checkpoint
@@ -269,14 +268,7 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     disc = discretise(muscle, plan.model, plan.grid, plan.reference, comm)
     V = disc.V
     u = dolfinx.fem.Function(V, name="displacement")
-    enhanced = None
-    if plan.grid.enhanced_strain and plan.model == ModelKind.EMBEDDED:
-        q = disc.quadrature
-        enhanced = EnhancedStrain(disc.mesh, disc.summary.spacing, q.density(), q.measures()[0])
-    matrix = Matrix(disc.quadrature, muscle.laws,
-                    None if enhanced is None else enhanced.gradient)
-    if enhanced is not None:
-        enhanced.condense(u, matrix.energy_parts(u)["deviatoric"])
+    matrix = Matrix(disc.quadrature, muscle.laws)
     held = "tendon" if muscle.tendon_planes is not None else "muscle"
     boundary = Boundary(muscle.supports, V, u, disc.holding, muscle.surface, disc.spacing,
                         3.0 * muscle.laws[held].shear_modulus, disc.embed_tolerance)
@@ -286,9 +278,6 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     models = ["matrix"]
     warnings: list[str] = list(muscle.activation.warnings)
     vector_terms = []
-    if enhanced is not None:
-        vector_terms.append(enhanced)
-        models.append("enhanced_strain")
     fibers = None
     loads_now = Loads(muscle.activation, boundary, disc.mesh)
     continuum = None
@@ -351,7 +340,6 @@ def assemble(plan: Plan, comm=None) -> Simulation:
         forms_name="matrix" if continuum is None else "matrix+fibers",
         loads_at=loads_now.at, apply_loads=loads_now.apply, rest_loads=np.array(Loads.REST),
         linearisation=linearisation,
-        state_hooks=[] if enhanced is None else [enhanced],
     )
     if physics.external_energy is not None:
         models.append("area_loads")

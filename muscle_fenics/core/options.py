@@ -162,9 +162,6 @@ class GridOptions:
     fit_sheets: bool = setting(
         False, "bend the lattice's y or z node layers onto the aponeuroses (curved, tilted) so "
         "that each sheet is a node surface (muscle_fenics/discretise/fitting.py)")
-    enhanced_strain: bool = setting(
-        False, "enhance the trilinear hexes' deviatoric strain by 9 incompatible modes per "
-        "hex, condensed hex by hex (Simo–Armero; muscle_fenics/physics/enhanced.py)")
     ghost_second_derivatives: bool = setting(
         True, "on triquadratic hexes, penalise the jump of the second derivatives too "
         "(h² γ w_F |[∇∇u]|²; without it the mid-side nodes of sliver hexes are held by "
@@ -188,11 +185,6 @@ class GridOptions:
                                f"shapes the hexes of a target count; cells = "
                                f"{list(self.cells)} fixes the lattice itself (set aspect = 1 "
                                "or give a target number of hexes)")
-        if self.enhanced_strain and (self.degree != 1 or self.energy_sampling < 1.0
-                                     or self.fit_sheets):
-            raise SettingError("enhanced_strain", self.enhanced_strain,
-                               "enhances trilinear box-shaped hexes with the Gauss rule: it "
-                               "needs degree = 1, energy_sampling = 1 and fit_sheets = false")
         if self.energy_sampling < 1.0 and self.degree != 1:
             raise SettingError("energy_sampling", self.energy_sampling,
                                "samples Ψ_dev at the trilinear hex's mean strain: it needs "

@@ -1,10 +1,8 @@
 """The tissue matrix: the fraction-weighted energy of forms/mooney_rivlin on a discretisation.
 
-    Π_matrix(u) = Σ_t [ ∫ φ_t Ψ_dev^t(F + G) dx_d  +  ∫ φ̄_t Ψ_vol^t(F) dx_v ],   F = I + ∇u,
+    Π_matrix(u) = Σ_t [ ∫ φ_t Ψ_dev^t(F) dx_d  +  ∫ φ̄_t Ψ_vol^t(F) dx_v ],   F = I + ∇u,
 
-summed over the tissues t (muscle belly, tendon), G the enhanced assumed strain of the hexes
-(muscle_fenics/physics/enhanced.py, ``grid.enhanced_strain``; 0 without), φ_t the volume
-fraction of tissue t at
+summed over the tissues t (muscle belly, tendon), with φ_t the volume fraction of tissue t at
 the points of the deviatoric rule dx_d and φ̄_t at those of the volumetric rule dx_v. The
 discretisation (muscle_fenics/discretise/discretisation.py) chooses both rules and hands them over
 as a
@@ -113,13 +111,9 @@ class MaterialQuadrature:
 class Matrix:
     """The matrix contribution: a UFL potential energy Π(u)."""
 
-    def __init__(self, quadrature: MaterialQuadrature, laws: dict[str, MatrixLaw],
-                 enhancement=None):
-        """``enhancement``: a UFL 3×3 field G added to ∇u in Ψ_dev only (the enhanced
-        assumed strain, muscle_fenics/physics/enhanced.py; None: none)."""
+    def __init__(self, quadrature: MaterialQuadrature, laws: dict[str, MatrixLaw]):
         self.quadrature = quadrature
         self.laws = laws
-        self.enhancement = enhancement
         mesh = quadrature.mesh
         self.constants = {
             t: {k: dolfinx.fem.Constant(mesh, float(getattr(law, k))) for k in LAW_KEYS}
@@ -151,20 +145,15 @@ class Matrix:
             return full
         return s * full + (1.0 - s) * integrand(q.phi_volumetric) * dx_v
 
-    def _deviatoric_gradient(self, F):
-        """F + G: the gradient Ψ_dev sees (with the enhancement, if any)."""
-        return F if self.enhancement is None else F + self.enhancement
-
     def energy_parts(self, u, tissues=TISSUES) -> dict[str, ufl.Form]:
         """The deviatoric and the volumetric part of Π_matrix(u) (of ``tissues`` only), as UFL
         forms."""
         _, dx_v = self.quadrature.measures()
         F = ufl.Identity(3) + ufl.grad(u)
-        F_dev = self._deviatoric_gradient(F)
 
         def psi_dev(phi):
             c = [self._weighted(k, phi, tissues) for k in LAW_KEYS[:5]]
-            return ufl.conditional(self._occupied(phi), deviatoric_energy(F_dev, *c), 0.0)
+            return ufl.conditional(self._occupied(phi), deviatoric_energy(F, *c), 0.0)
 
         return {"deviatoric": self._sampled(psi_dev),
                 "volumetric": self._volumetric(F, tissues) * dx_v}
@@ -183,10 +172,9 @@ class Matrix:
         to the above at u = u_l, its derivative there the condensed mixed tangent."""
         _, dx_v = self.quadrature.measures()
         F = ufl.Identity(3) + ufl.grad(u)
-        F_dev = self._deviatoric_gradient(F)
 
         def work(phi):
-            P = deviatoric_stress(F_dev, *[self._weighted(k, phi) for k in LAW_KEYS[:5]])
+            P = deviatoric_stress(F, *[self._weighted(k, phi) for k in LAW_KEYS[:5]])
             return ufl.conditional(self._occupied(phi), ufl.inner(P, ufl.grad(v)), 0.0)
 
         if linearisation is None:

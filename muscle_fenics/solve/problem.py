@@ -118,11 +118,6 @@ class Physics:
     rest state u = 0). None: ``update(t)`` only, no continuation."""
     apply_loads: typing.Callable[[np.ndarray], None] | None = None
     rest_loads: np.ndarray | None = None
-    state_hooks: list = field(default_factory=list)
-    """Objects whose ``update()`` runs before every assembly (residual, Jacobian, internal
-    force) at the current u, e.g. the enhanced strain's condensed parameters α(u)
-    (muscle_fenics/physics/enhanced.py; it returns at once if u has not changed); their time
-    is charged to their ``name``."""
     linearisation: tuple[dolfinx.fem.Function, dolfinx.fem.Function] | None = None
     """(u_l, u_p) of a residual in the mixed form (forms/mooney_rivlin.py): the point its
     pressure is linearised about and the previous one, whose pressure it carries. The problem
@@ -323,7 +318,6 @@ class Problem:
         t = time.perf_counter()
         self.set_state(x)
         self._sync_linearisation()
-        t = self._run_state_hooks(t)
         with b.localForm() as bl:
             bl.set(0.0)
         self.R.assemble_vector(b)
@@ -346,13 +340,6 @@ class Problem:
         dolfinx.fem.petsc.set_bc(b, self.physics.bcs, x, -1.0)
         self.residual_norms.append(b.norm())
         self.clock(name, t)
-
-    def _run_state_hooks(self, t0: float) -> float:
-        """The physics' state hooks at the current u (each charged to its name)."""
-        for hook in self.physics.state_hooks:
-            hook.update()
-            t0 = self.clock(hook.name, t0)
-        return t0
 
     def _bcs_violated(self, x) -> bool:
         """Whether x differs from the prescribed values on some Dirichlet dof (only then does
@@ -389,7 +376,6 @@ class Problem:
         t = time.perf_counter()
         self.set_state(x)
         self._sync_linearisation()
-        t = self._run_state_hooks(t)
         A.zeroEntries()
         name = self.physics.forms_name
         self.Jf.assemble_matrix(A, self.physics.bcs)
@@ -410,7 +396,6 @@ class Problem:
         inertia, no BCs), as the local array (owned + ghosts, ghosts current)."""
         t = time.perf_counter()
         self._sync_linearisation()
-        t = self._run_state_hooks(t)
         f = self.f_int
         with f.localForm() as fl:
             fl.set(0.0)
