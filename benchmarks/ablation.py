@@ -200,10 +200,15 @@ def run(out: Path, archs, cases, cells, n_offsets: int, jobs: int, rerun: bool) 
     todo.sort(key=lambda t: "reference" not in t[0])  # the references first: the longest
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         list(pool.map(one, todo))
-    # the report covers every case the table holds, not only those of this call
-    write_markdown(table, out, sorted(set(ARCHS) | set(archs), key=ARCHS.index),
-                   list(CASES), sorted(set(CELLS) | set(cells)), n_offsets)
+    # the report covers every case and grid the table holds, not only those of this call
+    write_markdown(table, out, ARCHS, list(CASES), stored_cells(table), n_offsets)
     return table
+
+
+def stored_cells(table: dict) -> list[int]:
+    """The grid.cells values of the table's rows (with the default grids)."""
+    return sorted(set(CELLS) | {int(k.split("|")[2]) for k in table
+                                if k.count("|") == 3 and k.split("|")[2].isdigit()})
 
 
 def _ratio(row, ref, key, shortening=False):
@@ -362,8 +367,9 @@ def main():
     parser.add_argument("--report", action="store_true", help="only rewrite the markdown")
     args = parser.parse_args()
     if args.report:
-        write_markdown(json.loads((args.out / "ablation.json").read_text()), args.out,
-                       args.arch, args.cases, args.cells, args.offsets)
+        table = json.loads((args.out / "ablation.json").read_text())
+        write_markdown(table, args.out, args.arch, args.cases, stored_cells(table),
+                       args.offsets)
         return
     run(args.out, args.arch, args.cases, args.cells, args.offsets, args.jobs, args.rerun)
 
