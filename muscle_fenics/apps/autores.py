@@ -112,7 +112,7 @@ def calibrate(scene_path: Path, overrides: list[str], comm,
 
 
 def _hexes(r: dict) -> str:
-    return f"{r['n_cells']}{' Q2' if r.get('degree', 1) == 2 else ''}"
+    return f"{r['n_cells']}{' Q2' if r['degree'] == 2 else ''}"
 
 
 def choose(table: dict, tolerance: float) -> tuple[dict, str]:
@@ -124,12 +124,12 @@ def choose(table: dict, tolerance: float) -> tuple[dict, str]:
             f"{r['grid_cells']}: {r.get('message', '')}" for r in table["rows"]))
     coarsest = {}
     for r in done:
-        d = r.get("degree", 1)
+        d = r["degree"]
         if r["error"] <= tolerance and (d not in coarsest
                                         or r["n_cells"] < coarsest[d]["n_cells"]):
             coarsest[d] = r
     if coarsest:
-        row = min(coarsest.values(), key=lambda r: r.get("ms_per_step", 0.0))
+        row = min(coarsest.values(), key=lambda r: r["ms_per_step"])
         why = (f"the cheapest grid within {100 * tolerance:g} %: force time course within "
                f"{100 * row['error']:.2f} % of the reference's peak "
                f"({table['reference_peak_N']:.4g} N; its own peak {row['peak_N']:.4g} N)")
@@ -139,7 +139,7 @@ def choose(table: dict, tolerance: float) -> tuple[dict, str]:
                f"{100 * row['error']:.2f} %")
     errors = ", ".join(f"{_hexes(r)}: {100 * r['error']:.1f} %" for r in done)
     src = f"cached {table['cached']}" if table.get("cached") else "calibrated now"
-    return row, (f"grid.cells = {row['grid_cells']}, grid.degree = {row.get('degree', 1)} "
+    return row, (f"grid.cells = {row['grid_cells']}, grid.degree = {row['degree']} "
                  f"({row['n_cells']} hexes), {why}; errors by hexes {errors} ({src}, "
                  f"reference {table['reference_cells']} cells of "
                  f"{1e3 * table['reference_cell_size_m']:g} mm, t_end {table['t_end_s']} s)")

@@ -141,7 +141,7 @@ def held_state(sim) -> dict:
     def total(form):  # one compiled form per quadrature degree (muscle_fenics/core/petsc.py)
         return comm.allreduce(SplitForm(form).assemble_scalar(), op=MPI.SUM)
 
-    matrix = sim.matrix or Matrix(sim.disc.quadrature, sim.muscle.laws)
+    matrix = Matrix(sim.disc.quadrature, sim.muscle.laws)
     out = {f"matrix_{k}_J": total(f) for k, f in matrix.energy_parts(u).items()}
     out["matrix_tendon_J"] = sum(total(f) for f in matrix.energy_parts(u, ("tendon",)).values())
     out["sheets_J"] = float(np.sum(sim.stepper.accepted_evaluations.get("membrane_energy_J", 0.0)))

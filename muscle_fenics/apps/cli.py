@@ -455,7 +455,7 @@ def _auto_resolution(args):
     if MPI.COMM_WORLD.rank == 0:
         print(f"auto-resolution: {why}", flush=True)
     return load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}",
-                                   f"grid.degree={row.get('degree', 1)}"])
+                                   f"grid.degree={row['degree']}"])
 
 
 def _live_feed(args, scene):

@@ -78,7 +78,6 @@ class Simulation:
     fibers: Fibers | None = None
     membrane: Membrane | None = None
     warnings: list[str] = field(default_factory=list)
-    matrix: Matrix | None = None
 
     @property
     def muscle(self) -> Muscle:
@@ -348,7 +347,7 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     stepper = Stepper(physics, plan.solver, plan.dt)
     boundary.update(0.0)
     return Simulation(plan, disc, u, boundary, stepper, models, time.perf_counter() - t0,
-                      loads_now, fibers, membrane, warnings, matrix)
+                      loads_now, fibers, membrane, warnings)
 
 
 def _continuum_fibers(disc: Discretisation, fm: FiberModel, u, a_t):

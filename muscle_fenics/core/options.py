@@ -129,8 +129,8 @@ def _fraction_in_half_open(v):
 @dataclass(frozen=True, slots=True)
 class GridOptions:
     """The rasterised hexahedral grid of the embedded model (``[grid]``). The displacement
-    is trilinear or triquadratic (``degree``; docs/findings.md, "Triquadratic hexes on the
-    lattice"); the ghost penalty is muscle_fenics/embedded/ghost.py, energy sampling
+    is trilinear or triquadratic (``degree``; docs/findings.md, "The budget's fourth pass");
+    the ghost penalty is muscle_fenics/embedded/ghost.py, energy sampling
     muscle_fenics/physics/matrix.py."""
 
     cells: int | tuple[int, int, int] = setting(

@@ -152,7 +152,7 @@ def _embedded(muscle: Muscle, options: GridOptions, comm) -> Discretisation:
     phi_v = grid.phi_cell if m_v == 1 else grid.phi[m_v]
     quadrature = MaterialQuadrature(grid.mesh, rule_degree(m_d), grid.phi[m_d],
                                     rule_degree(m_v), phi_v, options.energy_sampling,
-                                    options.degree == 2)
+                                    grid.phi_cell if options.degree == 2 else None)
     summary = MeshSummary(raster.n_cells, tuple(float(h) for h in raster.spacing),
                           raster.material_volume)
     holding = EndHolding.NODES if muscle.box else EndHolding.ANCHORS

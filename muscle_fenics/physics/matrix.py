@@ -37,10 +37,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import dolfinx
-import dolfinx.fem.petsc
 import ufl
 
-from muscle_fenics.core.petsc import JIT_PARAMS
 from muscle_fenics.forms.mooney_rivlin import (
     deviatoric_energy,
     deviatoric_stress,
@@ -71,15 +69,14 @@ class MaterialQuadrature:
     phi_volumetric: dict
     energy_sampling: float = 1.0
     """s of the energy-sampling stabilisation of Ψ_dev (1: the deviatoric rule alone)."""
-    mass_per_cell: bool = False
-    """The lumped mass from each hex's mean material fraction (the deviatoric points' fractions
-    averaged with their weights), not from the fractions point by point. For triquadratic
-    lattice hexes: their 3×3×3 points include the mid-planes, where every shape function but
-    one vanishes along that axis, and a cut hex may hold material only at such points (a
-    sliver the coarser sub-boxes of other rules do not even see), so that its own nodes got
-    neither mass nor stiffness (measured: 36 massless dofs and a singular Jacobian on a
-    27-hex bipennate lattice). The HRZ diagonal of a constant density per hex is positive at
-    every node of every hex that holds material."""
+    phi_mass: dict | None = None
+    """Tissue fractions the lumped mass takes instead of ``phi`` (None: ``phi``): each hex's
+    mean fraction (DG0) on triquadratic lattice hexes. Their 3×3×3 points include the
+    mid-planes, where every shape function but one vanishes along that axis, and a cut hex may
+    hold material only at such points (a sliver the coarser sub-boxes of other rules do not
+    even see), so that its own nodes got neither mass nor stiffness (measured: 36 massless
+    dofs and a singular Jacobian on a 27-hex bipennate lattice). The HRZ diagonal of a
+    constant density per hex is positive at every node of every hex that holds material."""
 
     def measures(self):
         """(dx_d, dx_v)."""
@@ -92,20 +89,10 @@ class MaterialQuadrature:
         return sum(self.phi[t] for t in TISSUES)
 
     def mass_fraction(self):
-        """Σ_t φ_t at the deviatoric points, or its mean per hex (``mass_per_cell``; a DG0
-        function) — the lumped mass's density per unit mesh volume over ρ."""
-        if not self.mass_per_cell:
-            return self.density()
-        V0 = dolfinx.fem.FunctionSpace(self.mesh, ("DG", 0))
-        v0 = ufl.TestFunction(V0)
-        dx_d, _ = self.measures()
-        held, volume = (dolfinx.fem.petsc.assemble_vector(
-            dolfinx.fem.form(f * v0 * dx_d, jit_params=JIT_PARAMS))
-            for f in (self.density(), 1.0))
-        mean = dolfinx.fem.Function(V0, name="mean_fraction")
-        mean.x.array[:len(held.array)] = held.array / volume.array
-        mean.x.scatter_forward()
-        return mean
+        """Σ_t φ_t where the lumped mass takes it (``phi_mass``, else the deviatoric points):
+        its density per unit mesh volume over ρ."""
+        phi = self.phi if self.phi_mass is None else self.phi_mass
+        return sum(phi[t] for t in TISSUES)
 
 
 class Matrix:
@@ -190,5 +177,5 @@ class Matrix:
 
     def mass_density(self, density: float):
         """ρ φ (kg/m³ of mesh volume) at the deviatoric points (or per hex,
-        ``quadrature.mass_per_cell``), for the inertia term."""
+        ``quadrature.phi_mass``), for the inertia term."""
         return density * self.quadrature.mass_fraction()
