@@ -77,7 +77,8 @@ def test_continuum_fiber_field_matches_the_discrete_fibers(name):
 @pytest.mark.parametrize("mesh", ["tetrahedra", "ogrid"])
 def test_reference_fiber_content_equals_the_discrete_fibers(comm, mesh):
     """∫ n_A dV = total fiber length (fibers per area × length), on both reference meshes
-    with the sub-sampled density, against the discrete polylines."""
+    with the sub-sampled density, against the discrete polylines; the same for the tendon
+    springs' stiffness."""
     from muscle_fenics.apps.simulation import build
 
     for name in ("parallel", "bipennate"):
@@ -94,6 +95,30 @@ def test_reference_fiber_content_equals_the_discrete_fibers(comm, mesh):
         length = np.linalg.norm(np.diff(fs.points.reshape(fm.n_fibers, 201, 3), axis=1),
                                 axis=2).sum()
         assert content == pytest.approx(length, rel=0.01), name
+        # the tendon springs as a continuum: ∫ n_A E A dV = Σ E A L of the discrete springs,
+        # so that a uniform stretch ε stores ½ ε² Σ E A L in both
+        stiffness = comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(
+            sim.disc.cells.fields["spring_stiffness"] * dx2)))
+        sm = sim.muscle.springs
+        P, seg = sm.springs.points, sm.springs.segments
+        EAL = sm.youngs_modulus * sm.cross_section * np.linalg.norm(
+            P[seg[:, 1]] - P[seg[:, 0]], axis=1).sum()
+        assert stiffness == pytest.approx(EAL, rel=0.01), name
+
+
+def test_reference_springs_switch_to_the_embedded_lines(comm):
+    """``reference.springs = "discrete"`` embeds the tendon springs' lines in the reference;
+    the default carries them as a continuum (no line term)."""
+    from muscle_fenics.apps.simulation import build
+
+    overrides = ["model.kind=reference", "reference.cell_size=0.02", "reference.mesh=ogrid",
+                 "solver.scheme=quasistatic"]
+    for springs, lines in (("continuum", False), ("discrete", True)):
+        sim = build(load_scene(SCENES / "pennate.toml",
+                               [*overrides, f"reference.springs={springs}"]), comm)
+        assert "tendon_springs" in sim.models
+        assert any(t.name == "tendon_springs" for t in sim.stepper.physics.vector_terms) == lines
+        assert ("spring_stiffness" in sim.disc.cells.fields) != lines
 
 
 @pytest.mark.parametrize("tissue, stretch", [("muscle", 1.3), ("tendon", 0.9)])

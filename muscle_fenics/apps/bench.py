@@ -150,6 +150,14 @@ def held_state(sim) -> dict:
         x, seg, L0 = sp.lines.positions(u.x.array), sp.lines.segments, sp.lines.rest_length
         lam = np.linalg.norm(x[seg[:, 1]] - x[seg[:, 0]], axis=1) / L0
         out["springs_J"] += float(0.5 * sp.EA * np.sum(L0 * (lam - 1) ** 2))
+    fields = getattr(sim.disc.cells, "fields", {})
+    if "spring_stiffness" in fields:  # the reference's continuum springs
+        from muscle_fenics.forms.tendon_springs import spring_energy
+
+        dx_d, _ = sim.disc.quadrature.measures()
+        out["springs_J"] += total(spring_energy(ufl.Identity(3) + ufl.grad(u),
+                                                fields["spring_direction"],
+                                                fields["spring_stiffness"]) * dx_d)
     fm = sim.muscle.fibers
     if fm is not None:
         from muscle_fenics.run.probes import probe
@@ -170,8 +178,7 @@ def held_state(sim) -> dict:
         mean = float(np.sum(L0 * lam) / np.sum(L0))
         out["fiber_stretch_mean"] = mean
         out["fiber_stretch_std"] = float(np.sqrt(np.sum(L0 * (lam - mean) ** 2) / np.sum(L0)))
-    elif "fiber_density" in getattr(sim.disc.cells, "fields", {}):
-        fields = sim.disc.cells.fields
+    elif "fiber_density" in fields:
         n, a0 = fields["fiber_density"], fields["fiber_direction"]
         dx_d, _ = sim.disc.quadrature.measures()
         lam = ufl.sqrt(ufl.inner((ufl.Identity(3) + ufl.grad(u)) * a0,

@@ -3,7 +3,8 @@
 :func:`build` translates a scene once (muscle_fenics/config/describe.py) and :func:`assemble` puts
 together exactly the models the plan names on the discretisation the factory builds
 (muscle_fenics/discretise/discretisation.py): the matrix always; fibers (embedded polylines, or a
-continuum stress on the reference), tendon springs, the aponeurosis, anchors for supports the
+continuum stress on the reference), tendon springs (embedded lines, or the template's springs as
+a continuum on the reference), the aponeurosis, anchors for supports the
 mesh does not conform to, point and area loads and inertia when asked for. It returns a
 :class:`Simulation`; :meth:`Simulation.run` steps it and writes forces.csv, summary.json,
 fields.xdmf and, with fibers or membranes, fibers.xdmf / membrane.xdmf into the output folder.
@@ -28,16 +29,17 @@ from muscle_fenics.config.describe import plan as describe_plan
 from muscle_fenics.config.scene import Scene, SceneError
 from muscle_fenics.core import petsc as mp
 from muscle_fenics.core.files import OutputError, collectively
-from muscle_fenics.core.options import ModelKind, PressureUpdate, Scheme
+from muscle_fenics.core.options import ModelKind, PressureUpdate, ReferenceSprings, Scheme
 from muscle_fenics.discretise.discretisation import Discretisation, DiscretisationError, discretise
 from muscle_fenics.embedded import ghost
 from muscle_fenics.embedded.aponeurosis import Membrane, SheetEmbeddingError
 from muscle_fenics.embedded.embedding import EmbeddingError
 from muscle_fenics.embedded.fibers import Fibers, TendonSprings
 from muscle_fenics.forms.active_fiber import active_virtual_work
+from muscle_fenics.forms.tendon_springs import spring_energy
 from muscle_fenics.laws.ellipticity import ellipticity_loss
 from muscle_fenics.laws.materials import MatrixLaw
-from muscle_fenics.model.muscle import FiberModel, Muscle
+from muscle_fenics.model.muscle import FiberModel, Muscle, SpringModel
 from muscle_fenics.physics.boundary import Boundary, LoadRegionError, PointLoadError
 from muscle_fenics.physics.loads import Loads
 from muscle_fenics.physics.matrix import TISSUES, Matrix
@@ -281,12 +283,12 @@ def assemble(plan: Plan, comm=None) -> Simulation:
     vector_terms = []
     fibers = None
     loads_now = Loads(muscle.activation, boundary, disc.mesh)
-    continuum = None
+    continuum = []  # terms (u_n, Δt, v) -> form of the reference's continua
     dynamic = plan.solver.scheme != Scheme.QUASISTATIC
     if muscle.fibers is not None:
         fm = muscle.fibers
         if disc.continuum_fibers:
-            continuum = _continuum_fibers(disc, fm, u, loads_now.a)
+            continuum.append(_continuum_fibers(disc, fm, u, loads_now.a))
         else:
             fibers = Fibers(V, fm.fibers, fm.law, fm.F0, loads_now.activation,
                             fm.rest_stretch,
@@ -297,8 +299,12 @@ def assemble(plan: Plan, comm=None) -> Simulation:
         models.append("fibers")
     if muscle.springs is not None:
         s = muscle.springs
-        vector_terms.append(TendonSprings(V, s.springs, s.youngs_modulus, s.cross_section,
-                                          disc.embed_tolerance))
+        if disc.continuum_fibers and s.region is not None and \
+                plan.reference.springs == ReferenceSprings.CONTINUUM:
+            continuum.append(_continuum_springs(disc, s, u))
+        else:
+            vector_terms.append(TendonSprings(V, s.springs, s.youngs_modulus, s.cross_section,
+                                              disc.embed_tolerance))
         models.append("tendon_springs")
     membrane = None
     if muscle.membrane is not None:
@@ -328,7 +334,9 @@ def assemble(plan: Plan, comm=None) -> Simulation:
 
     def internal_force(u_n, dt):
         form = matrix.internal_force(u, v, linearisation)
-        return form if continuum is None else form + continuum(u_n, dt, v)
+        for term in continuum:
+            form = form + term(u_n, dt, v)
+        return form
 
     physics = Physics(
         u=u, energy=matrix.energy(u), internal_force=internal_force, bcs=boundary.bcs,
@@ -338,7 +346,7 @@ def assemble(plan: Plan, comm=None) -> Simulation:
         mass_lumping=MassLumping.DIAGONAL if V.ufl_element().degree() > 1
         else MassLumping.ROW_SUM,
         loads=loads, external_energy=boundary.external_energy(), vector_terms=vector_terms,
-        forms_name="matrix" if continuum is None else "matrix+fibers",
+        forms_name="matrix" if not continuum else "matrix+continua",
         loads_at=loads_now.at, apply_loads=loads_now.apply, rest_loads=np.array(Loads.REST),
         linearisation=linearisation,
     )
@@ -370,6 +378,27 @@ def _continuum_fibers(disc: Discretisation, fm: FiberModel, u, a_t):
         F_n = ufl.Identity(3) + ufl.grad(u_n)
         return active_virtual_work(F, F_n, a0_f, n_f, fm.law, a_t, fmax, dt, v,
                                    fm.rest_stretch) * dx_d
+
+    return term
+
+
+def _continuum_springs(disc: Discretisation, springs: SpringModel, u):
+    """The template's tendon springs as a continuum on the reference: the stiffness density
+    n_A E A along x at the deviatoric quadrature points (n_A averaged as the fibers' density
+    is), Ψ_s of forms/tendon_springs.py; returns (u_n, Δt, v) -> residual form."""
+    from muscle_fenics.discretise.reference import averaged_fiber_field
+
+    grid = disc.cells
+    a0, density = averaged_fiber_field(springs.region.field, disc.mesh, grid.points,
+                                       grid.degree)
+    a0_s = grid.quadrature_function(a0, "spring_direction", True)
+    k_s = grid.quadrature_function(density * springs.youngs_modulus * springs.cross_section,
+                                   "spring_stiffness")
+    dx_d, _ = disc.quadrature.measures()
+    energy = spring_energy(ufl.Identity(3) + ufl.grad(u), a0_s, k_s) * dx_d
+
+    def term(u_n, dt, v):
+        return ufl.derivative(energy, u, v)
 
     return term
 

@@ -46,6 +46,7 @@ from muscle_fenics.model.muscle import (
     Supports,
     patch_points,
     radius_from_surface,
+    spring_region,
     tendon_classifier,
     tendon_cross_section,
     tendon_springs,
@@ -459,7 +460,8 @@ def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | Non
         raise SceneError("tendon_springs.enabled", True,
                          "geometry.tendon_length = 0 leaves no tendon for the springs "
                          "to stiffen: disable them or give tendon_springs.file")
-    lines = tendon_springs(surface, morph, g.tendon_length, ts.n_springs, ts.segments)
+    region = spring_region(surface, morph, g.tendon_length, ts.n_springs)
+    lines = tendon_springs(region, ts.segments)
     per_spring = ts.cross_section or tendon_area / ts.n_springs
     if ts.strain_at_max_force > 0:
         try:
@@ -471,7 +473,7 @@ def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | Non
             raise SceneError("tendon_springs.strain_at_max_force", ts.strain_at_max_force,
                              str(exc)) from None
         per_spring = total / ts.n_springs
-    return SpringModel(lines, ts.youngs_modulus, per_spring)
+    return SpringModel(lines, ts.youngs_modulus, per_spring, region)
 
 
 def solver_options(scene: Scene) -> SolverOptions:

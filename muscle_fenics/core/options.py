@@ -221,6 +221,17 @@ class ReferenceMesh(str, enum.Enum):
     TETRAHEDRA = "tetrahedra"
 
 
+class ReferenceSprings(str, enum.Enum):
+    """The tendon springs on the reference. ``continuum``: the template's springs as a
+    stiffness density along x over their region (forms/tendon_springs.py), which converges
+    under refinement; ``discrete``: the embedded model's own line springs, whose share of the
+    tendon's stiffness fades as the mesh refines below their spacing (1D inclusions in 3D).
+    Springs from a file are discrete either way."""
+
+    CONTINUUM = "continuum"
+    DISCRETE = "discrete"
+
+
 @dataclass(frozen=True, slots=True)
 class ReferenceOptions:
     """The conforming reference (``[reference]``): mesh kind, cell size, displacement
@@ -235,6 +246,9 @@ class ReferenceOptions:
                           "per cell, Q2 hexahedra with eight)", one_of(1, 2))
     mesh: ReferenceMesh = setting(ReferenceMesh.AUTO, "auto | ogrid (structured hexahedra of "
                                   "the typical muscle) | tetrahedra (gmsh, any surface)")
+    springs: ReferenceSprings = setting(
+        ReferenceSprings.CONTINUUM, "continuum (the template's tendon springs as a stiffness "
+        "density: converges under refinement) | discrete (the embedded model's line springs)")
 
     def __post_init__(self):
         check_fields(self)

@@ -156,12 +156,38 @@ class FiberModel:
 
 
 @dataclass(frozen=True, slots=True)
+class SpringRegion:
+    """Where the template's tendon springs run, as a continuum: straight along x through each
+    tendon (x between the ``x_ranges``' bounds), ``count`` springs per tendon spread evenly
+    over the disk y² + z² ≤ ``radius``² (:func:`tendon_springs`' seeds)."""
+
+    x_ranges: tuple[tuple[float, float], tuple[float, float]]
+    radius: float
+    count: int
+
+    def field(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(a0, n_A) at points (n, 3): direction e_x and n_A = count / (π radius²) springs
+        per unit area inside the region, 0 outside."""
+        p = np.asarray(points, dtype=np.float64)
+        inside = (p[:, 1] ** 2 + p[:, 2] ** 2) <= self.radius ** 2
+        along = np.zeros(len(p), dtype=bool)
+        for x0, x1 in self.x_ranges:
+            along |= (p[:, 0] >= x0) & (p[:, 0] <= x1)
+        a0 = np.zeros((len(p), 3))
+        a0[:, 0] = 1.0
+        return a0, np.where(inside & along, self.count / (np.pi * self.radius ** 2), 0.0)
+
+
+@dataclass(frozen=True, slots=True)
 class SpringModel:
-    """Linear tendon springs T = E A (λ − 1) along ``springs`` (polylines, m)."""
+    """Linear tendon springs T = E A (λ − 1) along ``springs`` (polylines, m), each of
+    cross-section ``cross_section``; ``region``: the same springs as a continuum (the
+    template's springs; None for springs from a file)."""
 
     springs: arch.FiberSet
     youngs_modulus: float
     cross_section: float
+    region: SpringRegion | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,15 +261,23 @@ def tendon_cross_section(morph: arch.Morph, x0: float, x1: float) -> float:
     return np.pi * float(morph.radius(0.5 * (x0 + x1))) ** 2
 
 
-def tendon_springs(surface: Surface, morph: arch.Morph, tendon_length: float, n_springs: int,
-                   segments: int) -> arch.FiberSet:
-    """Straight springs along x through each tendon (seeds spread over its cross-section at
-    the fibers' margin)."""
+def spring_region(surface: Surface, morph: arch.Morph, tendon_length: float,
+                  n_springs: int) -> SpringRegion:
+    """The template's tendon springs' region: each tendon's length, the disk of the fibers'
+    margin times the tendon's radius half-way along it."""
     lo, hi = surface.bounds
     r_t = float(morph.radius(lo[0] + 0.5 * tendon_length))
-    seeds = arch.sunflower(n_springs) * r_t * morph.margin
+    return SpringRegion(((float(lo[0]), float(lo[0] + tendon_length)),
+                         (float(hi[0] - tendon_length), float(hi[0]))),
+                        r_t * morph.margin, n_springs)
+
+
+def tendon_springs(region: SpringRegion, segments: int) -> arch.FiberSet:
+    """Straight springs along x through each tendon of ``region``, seeds spread evenly over
+    its disk (Vogel's spiral)."""
+    seeds = arch.sunflower(region.count) * region.radius
     lines = []
-    for x0, x1 in ((lo[0], lo[0] + tendon_length), (hi[0] - tendon_length, hi[0])):
+    for x0, x1 in region.x_ranges:
         eps = 1e-3 * (x1 - x0)
         xs = np.linspace(x0 + eps, x1 - eps, segments + 1)
         for y, z in seeds:

@@ -1,0 +1,31 @@
+"""The tendon springs as a continuum, for the reference.
+
+The embedded model carries each tendon's collagen as discrete linear springs T = E A (λ − 1)
+along x (muscle_fenics/embedded/fibers.py). On a mesh much finer than the springs' spacing
+those lines are 1D inclusions in a 3D continuum: a line has no capacity in H¹(ℝ³), the matrix
+around a spring deforms like log(1/h), and the springs' share of the tendon's stiffness fades
+with every refinement, so that a reference built on them converges to no limit. As a continuum
+(n_A springs per unit reference area, each of axial stiffness E A, along the unit direction
+a0) the same springs store
+
+    Ψ_s = ½ n_A E A (λ − 1)²,    λ = |F a0|,
+
+per unit reference volume: the stress n_A E A (λ − 1) f̂ ⊗ a0 (f̂ = F a0 / λ), so that a
+cross-section of the tendon carries Σ E A (λ − 1), the discrete springs' force, and the
+tendon's stiffness is the one the springs were sized for (muscle_fenics/model/tendon.py)
+at every cell size. The residual and Jacobian are ``ufl.derivative`` of ∫ Ψ_s.
+"""
+
+from __future__ import annotations
+
+import ufl
+
+
+def spring_stretch(F, a0):
+    """λ = |F a0|."""
+    return ufl.sqrt(ufl.dot(F * a0, F * a0))
+
+
+def spring_energy(F, a0, stiffness):
+    """Ψ_s = ½ k (λ − 1)², k = n_A E A (N per unit area: the springs' stiffness density)."""
+    return 0.5 * stiffness * (spring_stretch(F, a0) - 1.0) ** 2
