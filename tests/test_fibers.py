@@ -13,12 +13,14 @@ from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.describe import fiber_model, make_morph, make_surface
 from muscle_fenics.config.scene import SceneError, load_scene, scene_from_dict
 from muscle_fenics.model.architecture import (
+    PENNATION_SHIFT,
     Architecture,
     disk_to_square,
     make_fibers,
     rational_bezier,
     square_to_disk,
     sunflower,
+    template_fibers,
 )
 
 
@@ -51,6 +53,25 @@ def test_fibers_lie_in_the_muscle_with_equal_segments(arch):
     L = np.linalg.norm(fs.points[fs.segments[:, 1]] - fs.points[fs.segments[:, 0]], axis=1)
     L = L.reshape(40, 20)
     assert np.allclose(L, L[:, :1], rtol=2e-3)  # equally spaced along each fiber
+
+
+@pytest.mark.parametrize("n", [1, 7, 40, 75, 123, 128])
+def test_pennate_seeds_are_centres_of_equal_cells(n):
+    """The pennate template's fiber seeds (u0, v) of any count n are the centres of n cells of
+    area (1 − d) / n that tile the seed square: the uniform density of the continuum
+    (fiber_field), which every fiber's F0 / Nbf assumes. Rows of equally spaced seeds, each
+    row a strip as wide as its share of the seeds."""
+    control, _ = template_fibers(Architecture.PENNATE, n)
+    u0, v = control[:, 0, 0] / (1 - PENNATION_SHIFT), control[:, 0, 1]
+    assert len(u0) == n
+    edge = 0.0
+    for centre in np.unique(v):
+        row = np.sort(u0[v == centre])
+        width = 2 * (centre - edge)
+        assert width == pytest.approx(len(row) / n, rel=1e-12)
+        assert np.allclose(row, (np.arange(len(row)) + 0.5) / len(row), atol=1e-12)
+        edge += width
+    assert edge == pytest.approx(1.0, rel=1e-12)
 
 
 def test_fiber_counts_follow_the_paper_density():

@@ -147,13 +147,17 @@ def insertion_area(arch: Architecture, morph: Morph) -> float:
 
 # ------------------------------------------------------------------ fibers
 def _grid_seeds(n: int, aspect: float) -> np.ndarray:
-    """About n points on a jitter-free grid over [0,1]² with n_u / n_v ≈ aspect."""
-    nv = max(1, int(round(np.sqrt(n / aspect))))
-    nu = max(1, int(np.ceil(n / nv)))
-    gu = (np.arange(nu) + 0.5) / nu
-    gv = (np.arange(nv) + 0.5) / nv
-    seeds = np.stack(np.meshgrid(gu, gv, indexing="ij"), -1).reshape(-1, 2)
-    return seeds[:n]
+    """n points on [0,1]², each the centre of a cell of area 1/n, in rows (n_u / n_v ≈ aspect):
+    n_v rows of ⌊n/n_v⌋ or ⌈n/n_v⌉ points equally spaced in u, each row a strip as wide in v
+    as its share of the points. The seeds' density is then uniform, as the continuum's
+    (:func:`fiber_field`) is, for any n, not only for n = n_u n_v."""
+    nv = max(1, min(n, int(round(np.sqrt(n / aspect)))))
+    counts = np.full(nv, n // nv)
+    counts[: n % nv] += 1
+    edges = np.concatenate([[0], np.cumsum(counts)]) / n
+    rows = [np.column_stack([(np.arange(c) + 0.5) / c, np.full(c, 0.5 * (lo + hi))])
+            for c, lo, hi in zip(counts, edges[:-1], edges[1:])]
+    return np.concatenate(rows)
 
 
 def template_fibers(arch: Architecture, n_fibers: int) -> tuple[np.ndarray, np.ndarray]:
