@@ -7,7 +7,7 @@ Every run follows the verification protocol (muscle_fenics/apps/bench.py: the sh
 tendon ends fixed, activation ramped 0 → 0.5 in 0.1 s and held to 0.2 s, ``newton``,
 Δt = 5 ms) in its own process. A case is a set of scene overrides that swaps ONE ingredient
 of the shipped coarse model (``CASES``); a case that changes the physics (softer sheets, no
-sheets, the matrix alone) also changes its reference, a 6 mm O-grid run with the same
+sheets, the matrix alone) also changes its reference, a 4.5 mm O-grid run with the same
 overrides (``reference`` overrides), so that each case is compared with its own truth.
 
 Each case runs on ``--cells`` (grid.cells 18 / 30 / 80 / 150: 20 / 46 / 88 / 172 hexes on the
@@ -34,8 +34,9 @@ import numpy as np
 
 from muscle_fenics.apps.bench import _case_in_subprocess, compare
 
-REFERENCE = ["model.kind=reference", "reference.cell_size=0.006"]
-"""The truth of every case: the O-grid at 6 mm (Q2, conforming to sheets and junctions)."""
+REFERENCE = ["model.kind=reference", "reference.cell_size=0.0045"]
+"""The truth of every case: the O-grid at 4.5 mm (Q2, conforming to sheets and junctions; its
+tendon springs a continuum)."""
 
 
 @dataclass(frozen=True)
@@ -277,7 +278,7 @@ def _ends_ratio(row, ref) -> float:
 def write_markdown(table: dict, out: Path, archs, cases, cells, n_offsets: int) -> None:
     lines = ["Regenerate: `python benchmarks/ablation.py --out docs` (protocol and columns in "
              "the script's docstring). Errors of the peak tendon force against each case's "
-             f"6 mm O-grid reference, over {n_offsets} random lattice shifts per grid; "
+             f"4.5 mm O-grid reference, over {n_offsets} random lattice shifts per grid; "
              "'fiber shortening', 'Ψ_dev' and 'sheets' are coarse/fine ratios at t = 0.2 s "
              "(1 − λ̄_f, the matrix's deviatoric energy, the sheets' energy; for the "
              "matrix cases the fibers are passive and the first ratio is that of their "

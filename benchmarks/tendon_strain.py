@@ -8,7 +8,8 @@ to 0.3 s (``newton``, Δt = 5 ms: the fibers are isometric at the end, fv = 1). 
 end:
 
 - the tendon strain of each tendon, ε = ΣL / ΣL0 − 1 over its springs (the tendon's
-  collagen: its elongation, tip to junction, averaged over the cross-section);
+  collagen: its elongation, tip to junction, averaged over the cross-section; on the
+  reference, whose springs are a continuum, the spring lines sampled from its field);
 - the junction strain Δx / L_t: the x displacement of the tendon–belly junction (the mean
   over 7 points of its cross-section inside 0.6 × the tendon radius) against the held tip, over
   the tendon's rest length L_t (what ultrasound measures; it differs from the springs' where
@@ -77,17 +78,21 @@ def measure(scene_path: Path, overrides: list[str]) -> dict:
             T = sim.stepper.accepted_evaluations["fiber_tension_N"]
             T = T.reshape(f.n_fibers, -1).mean(axis=1)
             along = float(np.sum(T * cos))
-        if term.name == "tendon_springs":
-            lines = term.lines
-            x = lines.positions(sim.u.x.array)
-            seg = lines.segments
-            L = np.linalg.norm(x[seg[:, 1]] - x[seg[:, 0]], axis=1)
-            mid = 0.5 * (lines.points[seg[:, 0], 0] + lines.points[seg[:, 1], 0])
-            for end, side in (("origin", mid < 0.5 * (lo[0] + hi[0])),
-                              ("insertion", mid >= 0.5 * (lo[0] + hi[0]))):
-                spring_strain[end] = float(np.sum(L[side]) / np.sum(lines.rest_length[side])
-                                           - 1.0)
-    springs, tendon = sim.muscle.springs, sim.muscle.tendon
+    springs = sim.muscle.springs
+    if springs is not None:  # the spring lines in the field (the reference's: sampled from it)
+        fs = springs.springs
+        lines = next((t.lines for t in sim.stepper.physics.vector_terms
+                      if t.name == "tendon_springs"), None)
+        x = (lines.positions(sim.u.x.array) if lines is not None
+             else fs.points + probe(sim.u, fs.points, sim.disc.embed_tolerance))
+        seg = fs.segments
+        L = np.linalg.norm(x[seg[:, 1]] - x[seg[:, 0]], axis=1)
+        L0 = np.linalg.norm(fs.points[seg[:, 1]] - fs.points[seg[:, 0]], axis=1)
+        mid = 0.5 * (fs.points[seg[:, 0], 0] + fs.points[seg[:, 1], 0])
+        for end, side in (("origin", mid < 0.5 * (lo[0] + hi[0])),
+                          ("insertion", mid >= 0.5 * (lo[0] + hi[0]))):
+            spring_strain[end] = float(np.sum(L[side]) / np.sum(L0[side]) - 1.0)
+    tendon = sim.muscle.tendon
     area = None  # the springs' cross-section per tendon
     if springs is not None and tendon is not None:
         area = tendon.spring_stiffness / springs.youngs_modulus

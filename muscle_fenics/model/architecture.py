@@ -156,7 +156,7 @@ def _grid_seeds(n: int, aspect: float) -> np.ndarray:
     counts[: n % nv] += 1
     edges = np.concatenate([[0], np.cumsum(counts)]) / n
     rows = [np.column_stack([(np.arange(c) + 0.5) / c, np.full(c, 0.5 * (lo + hi))])
-            for c, lo, hi in zip(counts, edges[:-1], edges[1:])]
+            for c, lo, hi in zip(counts, edges[:-1], edges[1:], strict=True)]
     return np.concatenate(rows)
 
 
