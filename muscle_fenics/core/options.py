@@ -239,7 +239,8 @@ class ReferenceOptions:
 
     cell_size: float = setting(
         0.006, "cell size of the reference mesh, m (the O-grid at 6 mm: 4 cells across the "
-        "template square, within 0.4 % of 4.5 mm in peak force)",
+        "template square, within 0.1 / 0.4 / 0.9 % of 4.5 mm in peak force: parallel / "
+        "pennate / bipennate)",
         lambda v: None if v >= 1e-3 else "must be >= 0.001 m (the O-grid has 34 k dofs at "
         "4.5 mm, ≈ 3e6 at 1 mm: beyond this machine class)")
     degree: int = setting(2, "displacement degree (2: P2 tetrahedra with one volume constraint "
