@@ -14,6 +14,12 @@ per unit reference volume: the stress n_A E A (λ − 1) f̂ ⊗ a0 (f̂ = F a0 
 cross-section of the tendon carries Σ E A (λ − 1), the discrete springs' force, and the
 tendon's stiffness is the one the springs were sized for (muscle_fenics/model/tendon.py)
 at every cell size. The residual and Jacobian are ``ufl.derivative`` of ∫ Ψ_s.
+
+Like the lines, Ψ_s resists compression linearly. Under a compressive T its geometric stiffness
+T / λ is negative for transverse waves along a0, so with the tendon matrix's shear modulus μ
+the sum loses ellipticity past 1 − λ ≈ μ / (n_A E A), 2–3 % for the shipped tendons.
+Tension-only collagen would avoid that; it is not used, because the references must stay the
+continuum of the coarse model's springs.
 """
 
 from __future__ import annotations
