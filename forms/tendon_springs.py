@@ -24,14 +24,10 @@ continuum of the coarse model's springs.
 
 from __future__ import annotations
 
-import ufl
-
-
-def spring_stretch(F, a0):
-    """λ = |F a0|."""
-    return ufl.sqrt(ufl.dot(F * a0, F * a0))
+from muscle_fenics.forms.active_fiber import fiber_stretch
 
 
 def spring_energy(F, a0, stiffness):
-    """Ψ_s = ½ k (λ − 1)², k = n_A E A (N per unit area: the springs' stiffness density)."""
-    return 0.5 * stiffness * (spring_stretch(F, a0) - 1.0) ** 2
+    """Ψ_s = ½ k (λ − 1)², λ = |F a0| (the fibers' stretch), k = n_A E A (N per unit area:
+    the springs' stiffness density)."""
+    return 0.5 * stiffness * (fiber_stretch(F, a0) - 1.0) ** 2
