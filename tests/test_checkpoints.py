@@ -7,9 +7,12 @@ another (the suite's 2-rank run would hang instead of failing)."""
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import pytest
 from conftest import SCENES
+from mpi4py import MPI
 
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
@@ -61,16 +64,28 @@ def _damage(out, case, n_ranks):
     raise AssertionError(case)
 
 
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """One finished run with checkpoints, shared by all ranks; each case damages a copy."""
+    c = MPI.COMM_WORLD
+    path = str(tmp_path_factory.mktemp("finished")) if c.rank == 0 else None
+    out = Path(c.bcast(path, root=0)) / "run"
+    scene = load_scene(SCENES / "parallel.toml", SETS)
+    assert build(scene, c).run(out, progress=False)["status"] == "ok"
+    c.barrier()
+    return out
+
+
 @pytest.mark.parametrize("case", [
     "npz-cut-in-half", "npz-one-byte-changed", "npz-deleted", "index-not-json",
     "index-without-steps", "index-with-strings-for-numbers", "index-claims-more-steps",
     "index-claims-more-rows", "forces-deleted"])
-def test_a_damaged_checkpoint_is_refused_on_every_rank(case, comm, tmp_out):
+def test_a_damaged_checkpoint_is_refused_on_every_rank(case, comm, tmp_out, finished_run):
     scene = load_scene(SCENES / "parallel.toml", SETS)
     out = tmp_out / case
-    assert build(scene).run(out, progress=False)["status"] == "ok"
     expected = None
     if comm.rank == 0:
+        shutil.copytree(finished_run, out)
         expected = _damage(out, case, comm.size)
     expected = comm.bcast(expected, root=0)
     comm.barrier()

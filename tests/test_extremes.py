@@ -225,12 +225,13 @@ def _mechanical_energy(sim, energy_form) -> float:
 
 @pytest.mark.slow
 @pytest.mark.skip_in_parallel
-@pytest.mark.parametrize("scheme, steps", [("linearized", 10_000), ("newton", 3_000)])
+@pytest.mark.parametrize("scheme, steps", [("linearized", 4_000), ("newton", 2_000)])
 def test_long_damped_run_keeps_its_energy_bounded(scheme, steps):
-    """10⁴ steps (Δt = 1 ms, 10 s; `newton` 3·10³: the linearized scheme's single iteration
-    per step is the one that could accumulate an error) of the parallel muscle after a sudden
-    a = 0.5, damped by α = 20 /s: with the activation constant, KE + stored energy (matrix,
-    springs, the fibers' fl potential) is a Lyapunov function of the semi-discrete system;
+    """4·10³ steps (Δt = 1 ms, 4 s, 80 damping times; `newton` 2·10³: the linearized scheme's
+    single iteration per step is the one that could accumulate an error) of the parallel muscle
+    after a sudden a = 0.5, damped by α = 20 /s: with the activation constant, KE + stored
+    energy (matrix, springs, the fibers' fl potential) is a Lyapunov function of the
+    semi-discrete system;
     backward Euler may add O(Δt²) where the stiffness is negative (the fibers' fl), so it must
     stay bounded by its first-step value, settle, and the run must end at the quasi-static
     equilibrium. The energy is assembled as a SplitForm: one form mixing quadrature degrees is

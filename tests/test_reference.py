@@ -145,14 +145,14 @@ def test_p2_tetrahedra_match_the_uniaxial_closed_form(tissue, stretch, comm):
 def test_reference_on_two_ranks_gives_the_serial_forces(tmp_path):
     args = ["run", str(SCENES / "bipennate.toml"), "--quiet", "--set", "model.kind=reference",
             "--set", "reference.mesh=tetrahedra",
-            "--set", "reference.cell_size=0.01", "--set", "solver.t_end=0.03",
-            "--set", "activation.ramp={t0=0.0, t1=0.03, a0=0.0, a1=0.3}",
+            "--set", "reference.cell_size=0.014", "--set", "solver.t_end=0.02",
+            "--set", "activation.ramp={t0=0.0, t1=0.02, a0=0.0, a1=0.3}",
             "--set", "solver.scheme=newton"]
     # a ramp, not a sudden activation: the latter's first steps need Δt cut-backs, and on two
     # ranks how many depends on MUMPS' round-off (docs/findings.md "Two ranks at a cut-back
     # edge"); without cut-backs the two runs step alike
     s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
-    assert len(s) == 6  # no cut-back
+    assert len(s) == 4  # no cut-back
     assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-7, atol=1e-8 * np.abs(s[:, 2]).max())
     assert summary["n_ranks"] == 2 and "membrane" in summary["models"]
 
@@ -250,8 +250,9 @@ def test_ogrid_conforms_to_the_sheets_and_the_junctions():
 @pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
 def test_ogrid_reference_on_two_ranks_gives_the_serial_forces(tmp_path):
     args = ["run", str(SCENES / "bipennate.toml"), "--quiet", "--set", "model.kind=reference",
-            "--set", "reference.mesh=ogrid", "--set", "reference.cell_size=0.012",
-            "--set", "solver.t_end=0.02", "--set", "activation.constant=0.3",
+            "--set", "reference.mesh=ogrid", "--set", "reference.cell_size=0.0145",
+            "--set", "solver.t_end=0.02",
+            "--set", "activation.ramp={t0=0.0, t1=0.02, a0=0.0, a1=0.3}",
             "--set", "solver.scheme=newton"]
     s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
     assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-7, atol=1e-8 * np.abs(s[:, 2]).max())

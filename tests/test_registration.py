@@ -197,12 +197,14 @@ def test_identity_registration_gives_the_generic_force(tmp_path):
 @pytest.mark.parallel_only
 def test_two_ranks_equal_serial(tmp_path_factory):
     """The registration on COMM_WORLD (two ranks under mpirun) and on COMM_SELF give the same
-    registered surface."""
+    registered surface (two stages of one solve each: the partition, not the convergence, is
+    under test)."""
     from muscle_fenics.apps.personalise import personalise
     from muscle_fenics.config.describe import make_surface
 
     out = _shared_dir(tmp_path_factory, "mpi")
-    scene = load_scene(SCENES / "parallel.toml", LIGHT)
+    scene = load_scene(SCENES / "parallel.toml",
+                       [*LIGHT, "registration.stages=2", "registration.icp_iterations=1"])
     g = make_surface(scene)
     target = out / "target.stl"
     if MPI.COMM_WORLD.rank == 0:

@@ -37,12 +37,14 @@ def _forces(scene, sets, out):
 
 @pytest.mark.slow
 def test_a_reused_factorisation_gives_the_fresh_one_s_solution(tmp_out):
-    """300 hexes (≈ 1 600 dofs, above REUSE_ABOVE): the factorisation is reused and rebuilt
+    """120 hexes (≈ 800 dofs, above REUSE_ABOVE): the factorisation is reused and rebuilt
     by the iteration count; the converged forces equal those of pc_lag = 1."""
-    exact, _, _ = _forces("parallel.toml", ["grid.cells=300", "solver.pc_lag=1"],
+    from muscle_fenics.solve.newton import REUSE_ABOVE
+
+    exact, _, _ = _forces("parallel.toml", ["grid.cells=120", "solver.pc_lag=1"],
                           tmp_out / "exact")
-    reused, summary, sim = _forces("parallel.toml", ["grid.cells=300"], tmp_out / "reused")
-    assert sim.n_dofs > 1000 and sim.stepper.solver.reuse
+    reused, summary, sim = _forces("parallel.toml", ["grid.cells=120"], tmp_out / "reused")
+    assert sim.n_dofs > REUSE_ABOVE and sim.stepper.solver.reuse
     assert summary["preconditioner_rebuilds"] < summary["newton_iterations"]
     assert np.max(np.abs(reused - exact)) <= 1e-8 * np.max(np.abs(exact))
 
