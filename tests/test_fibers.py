@@ -12,6 +12,8 @@ from conftest import SCENES, forces_serial_and_on_two_ranks, run_rejected
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.describe import fiber_model, make_morph, make_surface
 from muscle_fenics.config.scene import SceneError, load_scene, scene_from_dict
+from muscle_fenics.embedded.segments import segment_forces
+from muscle_fenics.laws.springs import SpringLaw
 from muscle_fenics.model.architecture import (
     PENNATION_SHIFT,
     Architecture,
@@ -170,3 +172,112 @@ def test_linearized_follows_newton_on_the_verification_ramp(arch):
     newton = run_protocol(arch, ["solver.scheme=newton"])
     assert lin["status"] == newton["status"] == "ok"
     assert lin["forces"][-1] == pytest.approx(newton["forces"][-1], rel=0.01)
+
+
+@pytest.mark.parametrize("law", list(SpringLaw))
+@pytest.mark.parametrize("stretch", [0.97, 1.03])
+def test_tendon_spring_force_is_the_energy_gradient_and_its_tangent_the_force_gradient(
+        law, stretch):
+    """Segments of random directions stretched or compressed by 3 %: T = E A (λ − 1), 0 in
+    compression for tension-only collagen; the end force T ê is ∂W/∂x_q of W = ½ E A L0
+    max(λ − 1, 0)² (laws/springs.py) and the tangent K is ∂(T ê)/∂x_q, both against central
+    differences."""
+    from muscle_fenics.laws.springs import spring_energy, spring_tension
+
+    rng = np.random.default_rng(3)
+    n, EA = 6, 2.5e3
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    L0 = rng.uniform(1e-3, 3e-3, n)
+    x_p = rng.normal(size=(n, 3)) * 1e-2
+    x_q = x_p + stretch * L0[:, None] * d
+
+    def law_of(lam, rate):
+        T, T_lam = spring_tension(lam, EA, law)
+        return T, T_lam, np.zeros_like(lam)
+
+    def force(xq):
+        T, e, K = segment_forces(x_p, xq, x_p, xq, L0, None, law_of)
+        return T[:, None] * e, K, T
+
+    f, K, T = force(x_q)
+    expected = EA * (stretch - 1.0) if (law == SpringLaw.LINEAR or stretch > 1) else 0.0
+    assert np.allclose(T, expected, rtol=1e-12, atol=1e-12 * EA)
+    h = 1e-9
+    for i in range(3):
+        step = np.zeros(3)
+        step[i] = h
+
+        def energy(xq):
+            lam = np.linalg.norm(xq - x_p, axis=1) / L0
+            return np.array([spring_energy(lam[s:s + 1], L0[s:s + 1], EA, law)
+                             for s in range(n)])
+
+        grad = (energy(x_q + step) - energy(x_q - step)) / (2 * h)
+        assert np.allclose(f[:, i], grad, rtol=1e-6, atol=1e-9 * EA)
+        dfi = (force(x_q + step)[0] - force(x_q - step)[0]) / (2 * h)
+        assert np.allclose(K[:, :, i], dfi, rtol=1e-6, atol=1e-6 * EA)
+    if law == SpringLaw.TENSION_ONLY and stretch < 1:
+        assert np.all(K == 0.0)  # slack: no axial and no geometric stiffness
+
+
+@pytest.mark.parametrize("eps", [0.02, -0.02])
+def test_continuum_springs_store_the_lines_energy_only_in_tension(eps):
+    """forms/tendon_springs.py on a unit cube stretched or compressed along a0 = e_x by 2 %
+    (plus a small random field): ∫ Ψ_s = ½ k ε² V for the linear law either way, and for
+    collagen (tension only) in tension, 0 in compression; its ``ufl.derivative`` residual and
+    Jacobian against central differences of the energy and of the residual."""
+    import dolfinx
+    import dolfinx.fem.petsc
+    import ufl
+    from mpi4py import MPI
+
+    from muscle_fenics.core.petsc import ADD, REVERSE
+    from muscle_fenics.forms.tendon_springs import spring_energy
+
+    comm = MPI.COMM_WORLD
+    mesh = dolfinx.mesh.create_unit_cube(comm, 2, 2, 2)
+    V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", 1))
+    u, w = dolfinx.fem.Function(V), dolfinx.fem.Function(V)
+    a0 = ufl.as_vector([1.0, 0.0, 0.0])
+    k = 3.0e4
+    rng = np.random.default_rng(comm.rank)
+    for law in SpringLaw:
+        Psi = spring_energy(ufl.Identity(3) + ufl.grad(u), a0, k, law) * ufl.dx
+        R = ufl.derivative(Psi, u, ufl.TestFunction(V))
+        J = ufl.derivative(R, u, ufl.TrialFunction(V))
+        W, Rf, Jf = (dolfinx.fem.form(f) for f in (Psi, R, J))
+
+        def energy(W=W):
+            return comm.allreduce(dolfinx.fem.assemble_scalar(W), op=MPI.SUM)
+
+        def residual(Rf=Rf):
+            b = dolfinx.fem.petsc.assemble_vector(Rf)
+            b.ghostUpdate(addv=ADD, mode=REVERSE)
+            return b
+
+        u.interpolate(lambda X: np.stack([eps * X[0], 0 * X[1], 0 * X[2]]))
+        expected = 0.5 * k * eps ** 2 if (law == SpringLaw.LINEAR or eps > 0) else 0.0
+        assert energy() == pytest.approx(expected, rel=1e-12, abs=1e-14)
+        u.x.array[:] += 1e-4 * rng.standard_normal(u.x.array.shape)  # |λ − 1| stays > 1 %
+        u.x.scatter_forward()
+        w.x.array[:] = rng.standard_normal(w.x.array.shape)
+        w.x.scatter_forward()
+        b0 = residual()
+        A = dolfinx.fem.petsc.assemble_matrix(Jf)
+        A.assemble()
+        Jw = b0.duplicate()
+        A.mult(w.vector, Jw)
+        h, base = 1e-7, u.x.array.copy()
+        sides = []
+        for s in (1.0, -1.0):
+            u.x.array[:] = base + s * h * w.x.array
+            sides.append((energy(), residual()))
+        u.x.array[:] = base
+        dW = (sides[0][0] - sides[1][0]) / (2 * h)
+        assert dW == pytest.approx(b0.dot(w.vector), rel=1e-6, abs=1e-9 * k)
+        fd = sides[0][1].copy()
+        fd.axpy(-1.0, sides[1][1])
+        fd.scale(1.0 / (2 * h))
+        fd.axpy(-1.0, Jw)
+        assert fd.norm() <= 1e-6 * max(Jw.norm(), 1e-12 * k)

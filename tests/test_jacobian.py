@@ -29,12 +29,15 @@ FIBERS = ["fibers.segments_per_fiber=5", "activation.constant=0.7"]
                  *FIBERS]),
     ("bipennate", ["solver.scheme=newton", "membrane.enabled=true",
                    "membrane.youngs_modulus=2e8", *FIBERS]),
+    # the reference's continuum springs: the collagen switch at λ = 1 (tension only) is
+    # crossed by this random state's quadrature points, so these cases use the linear springs;
+    # tests/test_fibers.py checks the tension-only form on both sides of it
     ("bipennate", ["model.kind=reference", "reference.cell_size=0.014", "solver.scheme=newton",
                    "reference.mesh=tetrahedra", "membrane.youngs_modulus=2e8",
                    "membrane.transverse_modulus=0", "tendon_springs.youngs_modulus=2e8",
-                   *FIBERS]),
+                   "tendon_springs.law=linear", *FIBERS]),
     ("bipennate", ["model.kind=reference", "reference.cell_size=0.02", "solver.scheme=newton",
-                   "reference.mesh=ogrid", *FIBERS]),
+                   "reference.mesh=ogrid", "tendon_springs.law=linear", *FIBERS]),
     # the sheets' collagen term is C¹ at I4 = 1 (tension only): a triangle crossing it within
     # the differences' reach spoils them, so the assembled cases use the isotropic sheet and
     # tests/test_membrane.py checks the anisotropic kernel on both sides of the switch

@@ -193,12 +193,12 @@ def test_the_mixed_form_converges_to_the_displacement_forms_solution_in_fewer_it
     12 mm, where PETSc's critical-point line search cut Δt back, docs/findings.md): Newton
     in the mixed form (the reference's default) reaches the displacement form's forces to
     the Newton tolerance, with fewer iterations (measured: 27 against 43 in 4 steps)."""
-    # the springs as lines: their continuum, linear in compression as the lines are, loses
-    # ellipticity past ≈ 2–3 % compression, which this sudden activation reaches in parts of
-    # the tendons, and there the two Newton paths end 1.3 % apart (docs/findings.md "The
-    # references' tendon springs")
+    # the continuum springs in tension only (the default): with tendon_springs.law = linear
+    # they lose ellipticity past ≈ 2–3 % compression, which this sudden activation reaches in
+    # parts of the tendons, and there the two Newton paths ended 1.3 % apart (docs/findings.md
+    # "The references' tendon springs")
     sets = ["model.kind=reference", "reference.mesh=ogrid", "reference.cell_size=0.012",
-            "solver.t_end=0.02", "activation.constant=0.3", "reference.springs=discrete"]
+            "solver.t_end=0.02", "activation.constant=0.3"]
     steps = {}
     for pressure in ("mixed", "displacement"):
         f, summary, sim = _forces("bipennate.toml", [*sets, f"solver.pressure={pressure}"],

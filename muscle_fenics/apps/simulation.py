@@ -304,7 +304,7 @@ def assemble(plan: Plan, comm=None) -> Simulation:
             continuum.append(_continuum_springs(disc, s, u))
         else:
             vector_terms.append(TendonSprings(V, s.springs, s.youngs_modulus, s.cross_section,
-                                              disc.embed_tolerance))
+                                              s.law, disc.embed_tolerance))
         models.append("tendon_springs")
     membrane = None
     if muscle.membrane is not None:
@@ -395,7 +395,7 @@ def _continuum_springs(disc: Discretisation, springs: SpringModel, u):
     k_s = grid.quadrature_function(density * springs.youngs_modulus * springs.cross_section,
                                    "spring_stiffness")
     dx_d, _ = disc.quadrature.measures()
-    energy = spring_energy(ufl.Identity(3) + ufl.grad(u), a0_s, k_s) * dx_d
+    energy = spring_energy(ufl.Identity(3) + ufl.grad(u), a0_s, k_s, springs.law) * dx_d
 
     def term(u_n, dt, v):
         return ufl.derivative(energy, u, v)

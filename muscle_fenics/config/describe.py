@@ -455,7 +455,7 @@ def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | Non
     ts, g = scene.tendon_springs, scene.geometry
     if ts.file is not None:
         lines = read_polylines(scene, "tendon_springs.file", ts.file, ts.segments)
-        return SpringModel(lines, ts.youngs_modulus, ts.cross_section)
+        return SpringModel(lines, ts.youngs_modulus, ts.cross_section, ts.law)
     if g.kind != GeometryKind.BOX and g.tendon_length <= 0:
         raise SceneError("tendon_springs.enabled", True,
                          "geometry.tendon_length = 0 leaves no tendon for the springs "
@@ -473,7 +473,7 @@ def spring_model(scene: Scene, surface: Surface, morph, fibers: FiberModel | Non
             raise SceneError("tendon_springs.strain_at_max_force", ts.strain_at_max_force,
                              str(exc)) from None
         per_spring = total / ts.n_springs
-    return SpringModel(lines, ts.youngs_modulus, per_spring, region)
+    return SpringModel(lines, ts.youngs_modulus, per_spring, ts.law, region)
 
 
 def solver_options(scene: Scene) -> SolverOptions:

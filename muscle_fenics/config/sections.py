@@ -30,6 +30,7 @@ from muscle_fenics.laws.hill import ForceLength, ForceVelocity
 from muscle_fenics.laws.materials import MUSCLE, TENDON, MatrixLaw
 from muscle_fenics.laws.membrane import MembraneForm
 from muscle_fenics.laws.mtu import WireTendon
+from muscle_fenics.laws.springs import SpringLaw
 from muscle_fenics.model.architecture import Architecture
 from muscle_fenics.model.muscle import BoundaryKind, LoadKind
 from muscle_fenics.signals.emg import Dynamics
@@ -233,7 +234,10 @@ class FibersSection:
 
 @dataclass(frozen=True, slots=True)
 class TendonSpringsSection:
-    enabled: bool = setting(False, "embed linear springs along the fiber paths in the tendons")
+    enabled: bool = setting(False, "embed springs along x in the tendons")
+    law: SpringLaw = setting(
+        SpringLaw.TENSION_ONLY, "tension_only (collagen, slack in compression: FEBio's fibers, "
+        "OpenSim's tendon) | linear (T = E A (λ − 1) in compression too: the paper's)")
     youngs_modulus: float = setting(
         1.2e9, "Pa (human tendon, Maganaris & Paul 1999; the paper's: 200e3)", positive)
     strain_at_max_force: float = setting(

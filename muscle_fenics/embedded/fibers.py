@@ -12,7 +12,8 @@ Every segment of every fiber is a Hill contractile element (:mod:`muscle_fenics.
 optimal length Lc0 = its initial length (the paper: "Lc0 was automatically set as initial fiber
 length"; ``fibers.rest_stretch`` = λ_rest sets Lc0 = L_initial / λ_rest instead) and maximal
 force F0 / Nbf, so that a fiber carries F0 / Nbf in isometric tetanus and
-the Nbf fibers together F0. Tendon springs are linear, T = E A (λ − 1). Positions and
+the Nbf fibers together F0. Tendon springs follow :mod:`muscle_fenics.laws.springs`
+(T = E A (λ − 1), by default in tension only). Positions and
 velocities come from the grid through the embedding, forces go up as Jᵀf and tangents as JᵀKJ
 (:mod:`muscle_fenics.embedded.lines`). The activation a(t) is uniform over the muscle.
 """
@@ -28,6 +29,7 @@ from muscle_fenics.embedded.elements import EmbeddedTerm
 from muscle_fenics.embedded.lines import EmbeddedLines
 from muscle_fenics.embedded.segments import stretches_and_rates
 from muscle_fenics.laws.hill import ForceVelocity, HillLaw
+from muscle_fenics.laws.springs import SpringLaw, spring_tension
 from muscle_fenics.model.architecture import FiberSet
 
 
@@ -116,20 +118,23 @@ class Fibers(_LineModel):
 
 
 class TendonSprings(_LineModel):
-    """Linear springs T = E A (λ − 1) embedded along the fiber paths inside the tendons."""
+    """Springs T = E A (λ − 1) (:class:`SpringLaw`: in tension only, or also in compression)
+    embedded inside the tendons."""
 
     name = "tendon_springs"
 
     def __init__(self, V, springs: FiberSet, youngs_modulus: float, cross_section: float,
-                 tolerance: float = 0.0):
+                 law: SpringLaw, tolerance: float = 0.0):
         self.springs = springs
         self.EA = youngs_modulus * cross_section
+        self.law = law
         self.lines = EmbeddedLines(V, springs.points, springs.segments,
                                    what="tendon spring points", tolerance=tolerance,
                                    rate_dependent=False)
 
     def tension(self, state: StepState):
         def T(lam, rate):
-            return self.EA * (lam - 1.0), np.full_like(lam, self.EA), np.zeros_like(lam)
+            tension, stiffness = spring_tension(lam, self.EA, self.law)
+            return tension, stiffness, np.zeros_like(lam)
 
         return T

@@ -28,6 +28,7 @@ import numpy as np
 from muscle_fenics.laws.hill import HillLaw
 from muscle_fenics.laws.materials import MatrixLaw
 from muscle_fenics.laws.membrane import MembraneLaw, TriangleMesh
+from muscle_fenics.laws.springs import SpringLaw
 from muscle_fenics.model import architecture as arch
 from muscle_fenics.model.surface import Surface, vertex_areas
 from muscle_fenics.model.tendon import Tendon
@@ -180,13 +181,15 @@ class SpringRegion:
 
 @dataclass(frozen=True, slots=True)
 class SpringModel:
-    """Linear tendon springs T = E A (λ − 1) along ``springs`` (polylines, m), each of
-    cross-section ``cross_section``; ``region``: the same springs as a continuum (the
-    template's springs; None for springs from a file)."""
+    """Tendon springs T = E A (λ − 1) along ``springs`` (polylines, m), each of
+    cross-section ``cross_section``, with ``law`` (in tension only, or also in compression);
+    ``region``: the same springs as a continuum (the template's springs; None for springs
+    from a file)."""
 
     springs: arch.FiberSet
     youngs_modulus: float
     cross_section: float
+    law: SpringLaw
     region: SpringRegion | None = None
 
 

@@ -1,0 +1,51 @@
+"""The tendon springs' law: the tension of one spring of axial stiffness E A at stretch λ.
+
+- ``tension_only`` (the default): collagen carries no compression, its fibrils crimp and
+  buckle, so
+
+      T = E A max(λ − 1, 0),    W = ½ E A L0 max(λ − 1, 0)²,
+
+  as the aponeurosis' collagen in muscle_fenics/laws/membrane.py (I4 > 1), FEBio's fiber
+  materials, the Holzapfel–Gasser–Ogden switch and OpenSim's tendon force–length curve (zero
+  below the slack length). W is C¹ in λ; the tangent ∂T/∂λ jumps from E A to 0 at λ = 1
+  (Newton is semismooth there).
+- ``linear``: T = E A (λ − 1) in tension and in compression (the paper's springs). A
+  compressed spring's geometric stiffness T / l is negative across it: with E A ≫ the tendon
+  matrix's shear stiffness the tendon then loses ellipticity past 1 − λ ≈ μ / (n_A E A), 2–3 %
+  for the shipped tendons (forms/tendon_springs.py), and the pennate muscle's tendons bend
+  under the eccentric pull of the aponeurosis (116 of the 192 spring segments of the shipped
+  pennate scene in compression at a = 0.5, measured).
+
+The continuum form of the same law (the reference's springs) is forms/tendon_springs.py.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+
+class SpringLaw(str, enum.Enum):
+    """``tension_only`` (collagen: slack in compression; the default) or ``linear`` (the
+    paper's: T = E A (λ − 1) in compression too)."""
+
+    TENSION_ONLY = "tension_only"
+    LINEAR = "linear"
+
+
+def spring_tension(lam: np.ndarray, EA: float, law: SpringLaw) -> tuple[np.ndarray, np.ndarray]:
+    """(T, ∂T/∂λ) of springs of axial stiffness ``EA`` at stretches ``lam``."""
+    lam = np.asarray(lam, dtype=np.float64)
+    if law == SpringLaw.LINEAR:
+        return EA * (lam - 1.0), np.full_like(lam, EA)
+    taut = lam > 1.0
+    return np.where(taut, EA * (lam - 1.0), 0.0), np.where(taut, EA, 0.0)
+
+
+def spring_energy(lam: np.ndarray, rest_length: np.ndarray, EA: float, law: SpringLaw) -> float:
+    """Σ ½ E A L0 (λ − 1)² over the springs' segments (only λ > 1 for ``tension_only``)."""
+    e = np.asarray(lam, dtype=np.float64) - 1.0
+    if law == SpringLaw.TENSION_ONLY:
+        e = np.maximum(e, 0.0)
+    return float(np.sum(0.5 * EA * np.asarray(rest_length) * e * e))
