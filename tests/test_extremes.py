@@ -53,8 +53,11 @@ CASES = {
         "bipennate", [RAMP_1, "solver.scheme=newton"], "ok"),
     "fast lengthening at the fv pole, 1000 N axial pull (newton)": (
         "parallel", [*PULL, "fibers.force_velocity=paper", "solver.scheme=newton"], "ok"),
+    # with linear tendon springs this stopped at t = 0.014 s (an indefinite Jacobian: the
+    # compressed springs' negative geometric stiffness); collagen in tension only completes
+    # (12 steps, 4 cut back; measured)
     "fast lengthening at the fv pole, 1000 N axial pull (linearized)": (
-        "parallel", [*PULL, "fibers.force_velocity=paper"], "failed"),
+        "parallel", [*PULL, "fibers.force_velocity=paper"], "ok"),
     # at Δt = 5 ms this case sits at an edge (it completed with 109 of 114 steps cut back on
     # one machine and stopped on another: round-off of the BLAS decided); at 1 ms it completes
     # (27 steps by the Newton fallback, measured)
