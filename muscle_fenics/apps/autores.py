@@ -28,10 +28,9 @@ from pathlib import Path
 
 CANDIDATES = (1, 18, 40, 80, 150, 300, 608)
 """``grid.cells`` tried with trilinear hexes (1 to 640 hexes on the typical muscle)."""
-TRIQUADRATIC = (30, 55, 80)
-"""``grid.cells`` tried with ``grid.degree = 2`` (40–46, 68–81 and 94–116 hexes: on 20–30 the
-triquadratic grid is −6 % off for pennate fibers, from ≈ 170 a step costs more than the
-6 mm reference's; docs/findings.md)."""
+TRIQUADRATIC = (18, 30, 55, 80)
+"""``grid.cells`` tried with ``grid.degree = 2`` (20–30, 40–46, 68–81 and 94–116 hexes; from
+≈ 170 a step costs more than the 6 mm reference's; docs/findings.md)."""
 CALIBRATION_END = 0.2
 
 
