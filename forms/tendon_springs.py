@@ -5,9 +5,8 @@ The embedded model carries each tendon's collagen as discrete springs T = E A (�
 finer than the springs' spacing those lines are 1D inclusions in a 3D continuum: a line has no
 capacity in H¹(ℝ³), the matrix around a spring deforms like log(1/h), and the springs' share
 of the tendon's stiffness fades with every refinement, so that a reference built on them
-converges to no limit. As a continuum
-(n_A springs per unit reference area, each of axial stiffness E A, along the unit direction
-a0) the same springs store
+converges to no limit. As a continuum (n_A springs per unit reference area, each of axial
+stiffness E A, along the unit direction a0) the same springs store
 
     Ψ_s = ½ n_A E A (λ − 1)²,    λ = |F a0|,
 
