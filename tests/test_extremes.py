@@ -15,7 +15,7 @@ from conftest import SCENES
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
 from muscle_fenics.core.state import StepState
-from muscle_fenics.laws.springs import spring_energy
+from muscle_fenics.laws.springs import segments_energy
 
 RAMP_1 = "activation.ramp={t0=0.0, t1=0.05, a0=0.0, a1=1.0}"
 # a = 1, then 1000 N along x on the belly's centre within 5 ms: the origin half lengthens fast
@@ -218,7 +218,7 @@ def _mechanical_energy(sim, energy_form) -> float:
         L0 = lines.rest_length
         lam = np.linalg.norm(x[seg[:, 1]] - x[seg[:, 0]], axis=1) / L0
         if term.name == "tendon_springs":
-            total += spring_energy(lam, L0, term.EA, term.law)
+            total += segments_energy(lam, L0, term.EA, term.law)
         else:
             b = term.law.fl_width
             a = float(term.activation(st.problem.t_new))

@@ -182,7 +182,7 @@ def test_tendon_spring_force_is_the_energy_gradient_and_its_tangent_the_force_gr
     compression for tension-only collagen; the end force T ê is ∂W/∂x_q of W = ½ E A L0
     max(λ − 1, 0)² (laws/springs.py) and the tangent K is ∂(T ê)/∂x_q, both against central
     differences."""
-    from muscle_fenics.laws.springs import spring_energy, spring_tension
+    from muscle_fenics.laws.springs import segments_energy, spring_tension
 
     rng = np.random.default_rng(3)
     n, EA = 6, 2.5e3
@@ -200,6 +200,11 @@ def test_tendon_spring_force_is_the_energy_gradient_and_its_tangent_the_force_gr
         T, e, K = segment_forces(x_p, xq, x_p, xq, L0, None, law_of)
         return T[:, None] * e, K, T
 
+    def energy(xq):  # per segment
+        lam = np.linalg.norm(xq - x_p, axis=1) / L0
+        return np.array([segments_energy(lam[s:s + 1], L0[s:s + 1], EA, law)
+                         for s in range(n)])
+
     f, K, T = force(x_q)
     expected = EA * (stretch - 1.0) if (law == SpringLaw.LINEAR or stretch > 1) else 0.0
     assert np.allclose(T, expected, rtol=1e-12, atol=1e-12 * EA)
@@ -207,12 +212,6 @@ def test_tendon_spring_force_is_the_energy_gradient_and_its_tangent_the_force_gr
     for i in range(3):
         step = np.zeros(3)
         step[i] = h
-
-        def energy(xq):
-            lam = np.linalg.norm(xq - x_p, axis=1) / L0
-            return np.array([spring_energy(lam[s:s + 1], L0[s:s + 1], EA, law)
-                             for s in range(n)])
-
         grad = (energy(x_q + step) - energy(x_q - step)) / (2 * h)
         assert np.allclose(f[:, i], grad, rtol=1e-6, atol=1e-9 * EA)
         dfi = (force(x_q + step)[0] - force(x_q - step)[0]) / (2 * h)

@@ -133,7 +133,7 @@ def held_state(sim) -> dict:
     from mpi4py import MPI
 
     from muscle_fenics.core.petsc import SplitForm
-    from muscle_fenics.laws.springs import spring_energy as discrete_spring_energy
+    from muscle_fenics.laws.springs import segments_energy
     from muscle_fenics.physics.matrix import Matrix
 
     comm = sim.comm
@@ -150,7 +150,7 @@ def held_state(sim) -> dict:
     for sp in (t for t in sim.stepper.physics.vector_terms if t.name == "tendon_springs"):
         x, seg, L0 = sp.lines.positions(u.x.array), sp.lines.segments, sp.lines.rest_length
         lam = np.linalg.norm(x[seg[:, 1]] - x[seg[:, 0]], axis=1) / L0
-        out["springs_J"] += discrete_spring_energy(lam, L0, sp.EA, sp.law)
+        out["springs_J"] += segments_energy(lam, L0, sp.EA, sp.law)
     fields = getattr(sim.disc.cells, "fields", {})
     if "spring_stiffness" in fields:  # the reference's continuum springs
         from muscle_fenics.forms.tendon_springs import spring_energy

@@ -34,18 +34,22 @@ class SpringLaw(str, enum.Enum):
     LINEAR = "linear"
 
 
+def _strain(lam, law: SpringLaw) -> np.ndarray:
+    """The strain the springs carry: λ − 1, or max(λ − 1, 0) in tension only."""
+    e = np.asarray(lam, dtype=np.float64) - 1.0
+    return e if law == SpringLaw.LINEAR else np.maximum(e, 0.0)
+
+
 def spring_tension(lam: np.ndarray, EA: float, law: SpringLaw) -> tuple[np.ndarray, np.ndarray]:
     """(T, ∂T/∂λ) of springs of axial stiffness ``EA`` at stretches ``lam``."""
-    lam = np.asarray(lam, dtype=np.float64)
-    if law == SpringLaw.LINEAR:
-        return EA * (lam - 1.0), np.full_like(lam, EA)
-    taut = lam > 1.0
-    return np.where(taut, EA * (lam - 1.0), 0.0), np.where(taut, EA, 0.0)
+    e = _strain(lam, law)
+    stiffness = np.full_like(e, EA) if law == SpringLaw.LINEAR else np.where(e > 0.0, EA, 0.0)
+    return EA * e, stiffness
 
 
-def spring_energy(lam: np.ndarray, rest_length: np.ndarray, EA: float, law: SpringLaw) -> float:
-    """Σ ½ E A L0 (λ − 1)² over the springs' segments (only λ > 1 for ``tension_only``)."""
-    e = np.asarray(lam, dtype=np.float64) - 1.0
-    if law == SpringLaw.TENSION_ONLY:
-        e = np.maximum(e, 0.0)
+def segments_energy(lam: np.ndarray, rest_length: np.ndarray, EA: float,
+                    law: SpringLaw) -> float:
+    """Σ ½ E A L0 (λ − 1)² over spring segments of rest lengths L0 (only λ > 1 for
+    ``tension_only``)."""
+    e = _strain(lam, law)
     return float(np.sum(0.5 * EA * np.asarray(rest_length) * e * e))
