@@ -204,14 +204,13 @@ def _lattice(lo, hi, h, x_planes=None, offset=(0.0, 0.0, 0.0), aspect: float = 1
 def _crossed_cells(surface, origin, spacing, shape) -> np.ndarray:
     """Mask of lattice hexes that a surface triangle's bounding box touches (conservative:
     every hex the surface passes through is marked)."""
-    v, t = surface.vertices, surface.triangles
-    tri = v[t]  # (m, 3, 3)
+    box_lo, box_hi = surface.triangle_boxes()
     shape_a = np.asarray(shape)
-    i0 = np.clip(np.floor((tri.min(axis=1) - origin) / spacing).astype(np.int64), 0, shape_a - 1)
-    i1 = np.clip(np.floor((tri.max(axis=1) - origin) / spacing).astype(np.int64), 0, shape_a - 1)
+    i0 = np.clip(np.floor((box_lo - origin) / spacing).astype(np.int64), 0, shape_a - 1)
+    i1 = np.clip(np.floor((box_hi - origin) / spacing).astype(np.int64), 0, shape_a - 1)
     span = i1 - i0 + 1
     counts = span.prod(axis=1)
-    which = np.repeat(np.arange(len(t)), counts)
+    which = np.repeat(np.arange(len(box_lo)), counts)
     local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
     sx, sy = span[which, 0], span[which, 1]
     ijk = i0[which] + np.stack([local % sx, (local // sx) % sy, local // (sx * sy)], axis=1)

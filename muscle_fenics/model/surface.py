@@ -16,7 +16,7 @@ which makes the parity count robust for grid-aligned geometry such as boxes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,8 @@ class Surface:
 
     vertices: np.ndarray
     triangles: np.ndarray
+    _index: _BucketIndex | None = field(default=None, init=False, repr=False, compare=False)
+    _boxes: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         v = np.ascontiguousarray(self.vertices, dtype=np.float64)
@@ -74,11 +76,20 @@ class Surface:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.vertices.min(axis=0), self.vertices.max(axis=0)
 
+    def triangle_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every triangle's bounding box, (lower corners, upper corners), each (m, 3)."""
+        if self._boxes is None:
+            tri = self.vertices[self.triangles]
+            object.__setattr__(self, "_boxes", (tri.min(axis=1), tri.max(axis=1)))
+        return self._boxes
+
     def inside(self, points: np.ndarray, chunk: int = 200_000) -> np.ndarray:
         """Boolean mask: which of ``points`` (n, 3) lie inside the surface."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.empty(len(points), dtype=bool)
-        index = _BucketIndex(self)
+        if self._index is None:  # built once: a raster's spacing scan asks ~30 times
+            object.__setattr__(self, "_index", _BucketIndex(self))
+        index = self._index
         for start in range(0, len(points), chunk):
             out[start:start + chunk] = index.inside(points[start:start + chunk])
         return out
@@ -127,7 +138,11 @@ class _BucketIndex:
 
     def inside(self, p: np.ndarray) -> np.ndarray:
         """Parity of +z ray crossings, computed once per distinct xy column of ``p``."""
-        columns, column_of = np.unique(p[:, :2], axis=0, return_inverse=True)
+        # the distinct (x, y) pairs as complex numbers: numpy sorts those lexicographically,
+        # several times faster than np.unique(axis=0)'s byte-wise sort of row views
+        xy = np.ascontiguousarray(p[:, :2]).view(np.complex128).reshape(-1)
+        keys, column_of = np.unique(xy, return_inverse=True)
+        columns = np.stack([keys.real, keys.imag], axis=1)
         column_of = column_of.reshape(-1)
         hit_column, hit_z = self._crossings(columns + self.offset)
         if len(hit_z) == 0:
