@@ -48,6 +48,25 @@ def test_closest_points_are_exact():
     assert on.distance.max() < 1e-15
 
 
+def test_closest_points_are_exact_on_a_scan_with_triangles_of_many_sizes():
+    """The shipped rectus femoris scan (triangle radii 0.5-4.9 mm: four size classes of the
+    exact second query) against every triangle, points near and far from the surface."""
+    import meshio
+    from conftest import ROOT
+
+    mesh = meshio.read(ROOT / "meshes" / "rectus_femoris.stl")
+    v, t = mesh.points.astype(np.float64), mesh.cells_dict["triangle"].astype(np.int64)
+    search = TriangleSearch(v, t)
+    assert len(search.classes) >= 3
+    rng = np.random.default_rng(5)
+    p = v[rng.integers(0, len(v), 60)] + rng.normal(scale=0.004, size=(60, 3))
+    n, m = len(p), len(t)
+    q, _ = project_on_triangles(np.repeat(p, m, axis=0), *(np.tile(v[t[:, k]], (n, 1))
+                                                            for k in range(3)))
+    brute = np.linalg.norm(q - np.repeat(p, m, axis=0), axis=1).reshape(n, m).min(axis=1)
+    assert np.allclose(search.query(p).distance, brute, rtol=0, atol=1e-15)
+
+
 def test_solid_moments_of_a_box():
     from muscle_fenics.meshes.box import box_surface
 

@@ -10,7 +10,10 @@ A query over a whole surface takes the k triangles whose centroids are nearest t
 scipy's cKDTree, projects p on each and keeps the closest. That is exact when the best distance
 d found satisfies d + R ≤ the k-th centroid distance, with R the largest centroid-to-vertex
 distance of the surface (no unvisited triangle can then come closer); the points for which it
-does not hold are queried again with every triangle whose centroid lies within d + R. scipy is
+does not hold are queried again with every triangle j whose centroid lies within d + R_j of p.
+That second query runs per class of triangle sizes (radii within a factor 2 of each other, one
+tree each, ball radius d + the class's largest R): a few large triangles of a scanned surface
+(rectus femoris: median R 1.1 mm, largest 4.9 mm) would otherwise widen every ball. scipy is
 already a dependency (Debian's), its tree is compiled, and the projection is twenty lines of
 numpy: no new package (trimesh would bring its own numpy requirements).
 """
@@ -88,6 +91,14 @@ class TriangleSearch:
         self.radius = float(self.radii.max())
         self.tree = cKDTree(self.centroids)
         self.k = min(k, len(self.triangles))
+        # size classes for the exact second query: radii in (R_max / 2^(l+1), R_max / 2^l]
+        level = np.floor(np.log2(self.radius / np.maximum(self.radii, 1e-300 * self.radius)))
+        level = np.minimum(level, 30).astype(np.int64)
+        self.classes = []
+        for lv in np.unique(level):
+            members = np.flatnonzero(level == lv)
+            self.classes.append((members, float(self.radii[members].max()),
+                                 cKDTree(self.centroids[members])))
 
     def query(self, points: np.ndarray) -> Closest:
         """The closest point of the surface to each point (exact, see the module docstring)."""
@@ -98,12 +109,21 @@ class TriangleSearch:
         unsure = np.flatnonzero(best.distance + self.radius > dist_c[:, -1])
         if self.k == len(self.triangles) or not len(unsure):
             return best
-        # every triangle that may hold a closer point: centroid within d + R of p, and
-        # within d + R_j (its own centroid-to-vertex radius)
-        balls = self.tree.query_ball_point(p[unsure], best.distance[unsure] + self.radius)
-        counts = np.fromiter((len(b) for b in balls), dtype=np.int64, count=len(balls))
-        owner = np.repeat(unsure, counts)
-        tri = np.fromiter((j for b in balls for j in b), dtype=np.int64, count=counts.sum())
+        # every triangle j that may hold a closer point: centroid within d + R_j of p
+        # (R_j its own centroid-to-vertex radius), found class by class
+        owners, tris = [], []
+        for members, r_class, tree in self.classes:
+            balls = tree.query_ball_point(p[unsure], best.distance[unsure] + r_class,
+                                          return_sorted=False)
+            counts = np.array([len(b) for b in balls], dtype=np.int64)
+            if not counts.sum():
+                continue
+            owners.append(np.repeat(unsure, counts))
+            tris.append(members[np.concatenate([np.asarray(b, dtype=np.int64)
+                                                for b in balls])])
+        if not owners:
+            return best
+        owner, tri = np.concatenate(owners), np.concatenate(tris)
         gap = np.linalg.norm(p[owner] - self.centroids[tri], axis=1) - self.radii[tri]
         keep = gap < best.distance[owner]
         owner, tri = owner[keep], tri[keep]
