@@ -157,7 +157,7 @@ def test_bench_quick_writes_the_trade(tmp_path):
     embedded = [r for r in rows if r["model"] == "embedded"]
     assert {r["scheme"] for r in embedded} == {"linearized", "newton"}
     # grid.cells = 1 on the tendon-aligned lattice: one belly hex and the tendon hexes
-    assert min(r["n_cells"] for r in embedded) <= 4 and len(embedded) == 6
+    assert min(r["n_cells"] for r in embedded) <= 4 and len(embedded) == 4
     assert all(r["steps_per_s"] > 0 and r["peak_rss_mb"] > 50 for r in rows)
     assert (tmp_path / "pareto.png").stat().st_size > 5_000
     assert "| reference" in (tmp_path / "bench.md").read_text()

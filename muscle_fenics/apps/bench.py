@@ -20,8 +20,8 @@ repeated, and reports
 - ``displacement_error``: RMS |u − u_ref| over 27 belly probes / RMS |u_ref|.
 
 Writes DIR/bench.json (a list of rows), DIR/bench.md and DIR/pareto.png (error against time per
-step, one curve per scheme). ``--quick`` (3 grids × 2 schemes, one repeat, a coarse reference)
-finishes in well under 3 minutes on this machine.
+step, one curve per scheme). ``--quick`` (2 grids × 2 schemes, one repeat, a coarse reference)
+finishes in under a minute on this machine.
 """
 
 from __future__ import annotations
@@ -247,7 +247,7 @@ def _case_in_subprocess(arch: str, overrides: list[str]) -> dict:
 
 def sweep(quick: bool) -> list[tuple[str, list[str]]]:
     """(label, overrides) of the embedded cases."""
-    grids = (1, 18, 80) if quick else (1, 18, 30, 80, 150, 608)
+    grids = (1, 18) if quick else (1, 18, 30, 80, 150, 608)
     cases = [(f"{c} cells, {s}", [f"grid.cells={c}", f"solver.scheme={s}"])
              for c in grids for s in ("linearized", "newton")]
     if not quick:
