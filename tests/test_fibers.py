@@ -26,6 +26,18 @@ from muscle_fenics.model.architecture import (
 )
 
 
+def test_sunflower_seeds_are_centred_in_the_disk():
+    """The seeds' centroid is the disk's centre (lines seeded off it pull off the axis and
+    bend a muscle held at both ends), every seed lies in the disk, and the spread stays even:
+    the second moment is the uniform disk's, r² / 2 per axis pair (to O(1/n))."""
+    for n in (1, 2, 7, 25, 123, 400):
+        d = sunflower(n)
+        assert np.allclose(d.mean(axis=0), 0.0, atol=1e-15)
+        assert np.all(np.hypot(d[:, 0], d[:, 1]) <= 1.0 + 1e-15)
+        if n >= 25:
+            assert np.mean(np.sum(d * d, axis=1)) == pytest.approx(0.5, abs=2.0 / n)
+
+
 def test_square_disk_map_round_trip():
     d = sunflower(400)
     sq = disk_to_square(d)

@@ -91,11 +91,18 @@ def disk_to_square(d: np.ndarray) -> np.ndarray:
 
 
 def sunflower(n: int) -> np.ndarray:
-    """n points spread evenly over the unit disk (Vogel's spiral), (n, 2)."""
+    """n points spread evenly over the unit disk (Vogel's spiral), (n, 2), centred: their
+    centroid is the disk's centre (shifted by it and scaled back into the disk where the shift
+    moved one out). The raw spiral's centroid is off by up to 2 % of the radius for a few
+    dozen points (25: 1.4 %); lines seeded there (fibers, tendon springs) pull off the axis
+    and bend a muscle held at both ends (the parallel muscle's probes moved 0.14 mm sideways
+    against the continuum reference's symmetric field)."""
     k = np.arange(n) + 0.5
     r = np.sqrt(k / n)
     theta = k * np.pi * (3 - np.sqrt(5))
-    return np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+    p = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+    p -= p.mean(axis=0)
+    return p / max(1.0, float(np.max(np.hypot(p[:, 0], p[:, 1]))))
 
 
 # ------------------------------------------------------------------ morph
