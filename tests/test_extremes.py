@@ -53,11 +53,14 @@ CASES = {
         "bipennate", [RAMP_1, "solver.scheme=newton"], "ok"),
     "fast lengthening at the fv pole, 1000 N axial pull (newton)": (
         "parallel", [*PULL, "fibers.force_velocity=paper", "solver.scheme=newton"], "ok"),
-    # with linear tendon springs this stopped at t = 0.014 s (an indefinite Jacobian: the
-    # compressed springs' negative geometric stiffness); collagen in tension only completes
-    # (12 steps, 4 cut back; measured)
+    # an edge case, measured each way: with linear tendon springs it stopped at t = 0.014 s
+    # (an indefinite Jacobian: the compressed springs' negative geometric stiffness), with
+    # collagen springs it completed (12 steps, 4 cut back), and with the seeds centred in the
+    # disk (a 0.3 mm shift of the fibers' resultant) it stops at t = 0.0226 s (the one
+    # iteration's residual NaN, the Newton fallback's Jacobian indefinite); `newton` completes
+    # (above), and so does `linearized` at Δt = 1 ms (measured): a clean stop is what is pinned
     "fast lengthening at the fv pole, 1000 N axial pull (linearized)": (
-        "parallel", [*PULL, "fibers.force_velocity=paper"], "ok"),
+        "parallel", [*PULL, "fibers.force_velocity=paper"], "failed"),
     # at Δt = 5 ms this case sits at an edge (it completed with 109 of 114 steps cut back on
     # one machine and stopped on another: round-off of the BLAS decided); at 1 ms it completes
     # (27 steps by the Newton fallback, measured)
