@@ -60,11 +60,7 @@ def test_closest_points_are_exact_on_a_scan_with_triangles_of_many_sizes():
     assert len(search.classes) >= 3
     rng = np.random.default_rng(5)
     p = v[rng.integers(0, len(v), 60)] + rng.normal(scale=0.004, size=(60, 3))
-    n, m = len(p), len(t)
-    q, _ = project_on_triangles(np.repeat(p, m, axis=0), *(np.tile(v[t[:, k]], (n, 1))
-                                                            for k in range(3)))
-    brute = np.linalg.norm(q - np.repeat(p, m, axis=0), axis=1).reshape(n, m).min(axis=1)
-    assert np.allclose(search.query(p).distance, brute, rtol=0, atol=1e-15)
+    assert np.allclose(search.query(p).distance, _brute(p, v, t), rtol=0, atol=1e-15)
 
 
 def test_solid_moments_of_a_box():

@@ -118,9 +118,9 @@ class _BucketIndex:
         self.lo = lo[:2] - 1e-6 * size
         self.h = (hi[:2] - lo[:2] + 2e-6 * size) / nb
         self.nb = nb
-        tri_xy = np.stack([self.a[:, :2], self.b[:, :2], self.c[:, :2]])
-        i0 = self._bucket(tri_xy.min(axis=0))
-        i1 = self._bucket(tri_xy.max(axis=0))
+        box_lo, box_hi = surface.triangle_boxes()
+        i0 = self._bucket(box_lo[keep, :2])
+        i1 = self._bucket(box_hi[keep, :2])
         # enumerate every (bucket, triangle) pair the triangle's xy box covers
         span = i1 - i0 + 1
         counts = span[:, 0] * span[:, 1]
