@@ -49,6 +49,12 @@ def test_a_folder_in_use_is_refused_and_released_after(tmp_path):
             assert f"is in use by process {first.pid}" in second.stderr or (
                 extra == [] and "holds the outputs" in second.stderr), second.stderr
             assert second.stderr.count("\n") == 1
+        # refused from the lock alone, before the scene is read (a missing one here)
+        missing = subprocess.run(cli_command(
+            "run", str(tmp_path / "no-such-scene.toml"), "--out", str(out), "--quiet",
+            "--overwrite"), capture_output=True, text=True, env=cli_env())
+        assert missing.returncode == 2 and f"is in use by process {first.pid}" in \
+            missing.stderr, missing.stderr
     finally:
         first.send_signal(signal.SIGINT)
         first.communicate(timeout=120)

@@ -249,6 +249,10 @@ def _main(argv: list[str] | None) -> int:
         return 0
     if args.command == "bench":
         return _bench(args)
+    if args.command in ("run", "register"):  # a folder in use: refused before any import
+        why = _in_use(args.out)
+        if why:
+            return _fail(why)
     from muscle_fenics.config.scene import SceneError
     from muscle_fenics.discretise.discretisation import DiscretisationError
     from muscle_fenics.embedded.embedding import EmbeddingError
@@ -273,6 +277,15 @@ def _main(argv: list[str] | None) -> int:
             return _run(args, *prepared)
     except _Refused as exc:
         return _fail(str(exc))
+
+
+def _in_use(out) -> str | None:
+    """Why ``--out`` is in use by another command (None: it is not), read from its lock."""
+    from mpi4py import MPI
+
+    from muscle_fenics.run.lock import FolderLock
+
+    return FolderLock(Path(out), MPI.COMM_WORLD).held_by() if str(out).strip() else None
 
 
 @contextlib.contextmanager

@@ -20,6 +20,7 @@ numpy: no new package (trimesh would bring its own numpy requirements).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,12 +116,13 @@ class TriangleSearch:
         for members, r_class, tree in self.classes:
             balls = tree.query_ball_point(p[unsure], best.distance[unsure] + r_class,
                                           return_sorted=False)
-            counts = np.array([len(b) for b in balls], dtype=np.int64)
-            if not counts.sum():
+            counts = np.fromiter(map(len, balls), dtype=np.int64, count=len(balls))
+            total = int(counts.sum())
+            if not total:
                 continue
             owners.append(np.repeat(unsure, counts))
-            tris.append(members[np.concatenate([np.asarray(b, dtype=np.int64)
-                                                for b in balls])])
+            tris.append(members[np.fromiter(itertools.chain.from_iterable(balls),
+                                            dtype=np.int64, count=total)])
         if not owners:
             return best
         owner, tri = np.concatenate(owners), np.concatenate(tris)

@@ -236,7 +236,9 @@ def crossing_triangles(v: np.ndarray, t: np.ndarray) -> np.ndarray:
     extra = [np.column_stack([np.full(len(n), i), n]) for i in big
              for n in [np.asarray(tree.query_ball_point(centre[i], radius[i] + radius.max()))]
              if len(n)]
-    pairs = np.unique(np.sort(np.concatenate([pairs.reshape(-1, 2), *extra]), axis=1), axis=0)
+    pairs = np.sort(np.concatenate([pairs.reshape(-1, 2), *extra]), axis=1).astype(np.int64)
+    key = np.unique(pairs[:, 0] * len(t) + pairs[:, 1])  # the distinct pairs, (i, j) sorted
+    pairs = np.column_stack([key // len(t), key % len(t)])
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     lo, hi = tri.min(axis=1), tri.max(axis=1)
     a, b = pairs[:, 0], pairs[:, 1]

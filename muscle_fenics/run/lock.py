@@ -6,7 +6,7 @@ holder (pid, host, command, start time). The operating system releases the lock 
 process ends, however it ends, so a lock left by a crash or a SIGKILL is stale and taken
 over; the file itself is removed on a normal exit. On MPI rank 0 holds it and the ranks
 learn the outcome together. A second command on a held folder is refused with one line
-naming the holder.
+naming the holder, before it loads its scene (:meth:`FolderLock.held_by`).
 """
 
 from __future__ import annotations
@@ -37,6 +37,36 @@ class FolderLock:
             why = self._take(command)
         return self.comm.bcast(why, root=0)
 
+    def held_by(self) -> str | None:
+        """Why the folder is in use by another command, or None, without taking the lock or
+        creating anything (collective): a command can be refused before it loads anything."""
+        why = None
+        if self.comm.rank == 0 and self.path.is_file():
+            try:
+                f = open(self.path)
+            except OSError:
+                f = None
+            if f is not None:
+                try:
+                    fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    why = self._holder_text(f)
+                finally:
+                    f.close()  # closing drops a shared lock taken here
+        return self.comm.bcast(why, root=0)
+
+    def _holder_text(self, f) -> str:
+        f.seek(0)
+        holder = f.read().strip()
+        try:
+            h = json.loads(holder)
+            who = (f"process {h['pid']} on {h['host']} ({h['command']}, started "
+                   f"{h['started']})")
+        except (ValueError, KeyError, TypeError):
+            who = "another process"
+        return (f"--out {self.path.parent} is in use by {who}: wait for it to end, or "
+                "choose another folder")
+
     def _take(self, command: str) -> str | None:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -61,16 +91,7 @@ class FolderLock:
         else:
             return f"--out {self.path.parent}: its lock file keeps changing"
         try:
-            f.seek(0)
-            holder = f.read().strip()
-            try:
-                h = json.loads(holder)
-                who = (f"process {h['pid']} on {h['host']} ({h['command']}, started "
-                       f"{h['started']})")
-            except (ValueError, KeyError, TypeError):
-                who = "another process"
-            return (f"--out {self.path.parent} is in use by {who}: wait for it to end, or "
-                    "choose another folder")
+            return self._holder_text(f)
         finally:
             f.close()
 
