@@ -24,6 +24,7 @@ DG0 functions.
 
 from __future__ import annotations
 
+import hashlib
 import typing
 from dataclasses import dataclass
 
@@ -329,9 +330,28 @@ def _count_cells(surface, lo, hi, h, x_planes, aspect=1.0) -> int:
     return int(np.count_nonzero(frac.sum(axis=(1, 2)) > 0))
 
 
+_SPACINGS: dict[bytes, float] = {}
+"""The scan's results of this process, by the digest of its inputs: the scan is ≈ 40 % of a
+scene's build, and a process (a study, the test suite) builds the same scenes many times."""
+
+
 def _choose_spacing(surface, target, lo, hi, x_planes=None, aspect=1.0) -> float:
     """The transverse size h (hexes of a h × h × h) whose kept-hex count is closest to
-    ``target`` (a scan)."""
+    ``target`` (a scan; remembered for the same surface and arguments)."""
+    digest = hashlib.sha1()
+    for a in (surface.vertices, surface.triangles, lo, hi,
+              np.asarray(x_planes if x_planes is not None else [], dtype=np.float64),
+              np.array([target, aspect], dtype=np.float64)):
+        digest.update(np.ascontiguousarray(a).tobytes())
+    key = digest.digest()
+    if key not in _SPACINGS:
+        if len(_SPACINGS) > 256:
+            _SPACINGS.clear()
+        _SPACINGS[key] = _scan_spacing(surface, target, lo, hi, x_planes, aspect)
+    return _SPACINGS[key]
+
+
+def _scan_spacing(surface, target, lo, hi, x_planes, aspect) -> float:
     h0 = (surface.volume / (aspect * target)) ** (1.0 / 3.0)
     candidates = h0 * np.geomspace(0.6, 1.6, 28)
     counts = np.array([_count_cells(surface, lo, hi, h, x_planes, aspect)
