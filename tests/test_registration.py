@@ -48,6 +48,7 @@ def test_closest_points_are_exact():
     assert on.distance.max() < 1e-15
 
 
+@pytest.mark.skip_in_parallel  # numpy and scipy only: no communicator in it
 def test_closest_points_are_exact_on_a_scan_with_triangles_of_many_sizes():
     """The shipped rectus femoris scan (triangle radii 0.5-4.9 mm: four size classes of the
     exact second query) against every triangle, points near and far from the surface."""
