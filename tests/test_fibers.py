@@ -88,6 +88,34 @@ def test_pennate_seeds_are_centres_of_equal_cells(n):
     assert edge == pytest.approx(1.0, rel=1e-12)
 
 
+def _fiber_model(fibers: dict, geometry: dict | None = None):
+    scene = scene_from_dict({"fibers": fibers, **({"geometry": geometry} if geometry else {})})
+    surface = make_surface(scene)
+    return fiber_model(scene, surface, make_morph(scene, surface))
+
+
+def test_specific_tension_times_the_pcsa_of_a_cylinder():
+    """Parallel fibers through a cylindrical belly (belly radius = tendon radius): they are
+    straight from junction to junction, so the PCSA, the belly's volume over the fibers' mean
+    length, is the cylinder's cross-section π r² (closed form), and F0 = σ0 π r²; with
+    λ_rest = 1.25 the optimal length is L / 1.25, the PCSA 1.25 π r². The shipped scenes'
+    F0 over their PCSA is reported (the paper's fiber density: ≈ 25 N/cm² parallel, ≈ 66–68
+    pennate and bipennate, whose fibers are shorter at the same density)."""
+    r, sigma = 0.012, 25e4  # 25 N/cm² (Zajac 1989)
+    cylinder = {"belly_radius": r, "tendon_radius": r}
+    for stretch in (1.0, 1.25):
+        m = _fiber_model({"architecture": "parallel", "specific_tension": sigma,
+                          "rest_stretch": stretch}, cylinder)
+        assert m.pcsa == pytest.approx(stretch * np.pi * r**2, rel=1e-9)
+        assert m.F0 == pytest.approx(sigma * stretch * np.pi * r**2, rel=1e-9)
+    for arch in Architecture:  # σ0 sets F0 whatever the fiber count
+        m = _fiber_model({"architecture": arch.value, "specific_tension": sigma})
+        assert m.F0 == pytest.approx(sigma * m.pcsa, rel=1e-12) and m.pcsa > 0
+    with pytest.raises(SceneError, match="fibers.specific_tension.*max_isometric_force"):
+        _fiber_model({"architecture": "pennate", "specific_tension": sigma,
+                      "max_isometric_force": 100.0})
+
+
 def test_fiber_counts_follow_the_paper_density():
     """Bipennate fixed at 150 fibers / 1000 N; the others from their insertion areas at the
     same density (paper: 24 / 150 / 188 fibers, 160 / 1000 / 1254 N)."""

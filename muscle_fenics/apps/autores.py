@@ -28,9 +28,11 @@ from pathlib import Path
 
 CANDIDATES = (1, 18, 40, 80, 150, 300, 608)
 """``grid.cells`` tried with trilinear hexes (1 to 640 hexes on the typical muscle)."""
-TRIQUADRATIC = (18, 30, 55, 80)
-"""``grid.cells`` tried with ``grid.degree = 2`` (20–30, 40–46, 68–81 and 94–116 hexes; from
-≈ 170 a step costs more than the 6 mm reference's; docs/findings.md)."""
+TRIQUADRATIC = (18, 30, 36, 55, 80, 85)
+"""``grid.cells`` tried with ``grid.degree = 2`` (on the shipped muscle 20, 46, 65, 72, 104 and
+88 hexes: the tendon-aligned lattice's count is not monotone in ``grid.cells``; no step above
+1.5 between neighbours, as the triquadratic error falls steeply there; from ≈ 170 hexes a step
+costs more than the 6 mm reference's; docs/findings.md)."""
 CALIBRATION_END = 0.2
 
 

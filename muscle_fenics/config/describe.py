@@ -275,7 +275,9 @@ def emg_activation(scene: Scene) -> act.Activation:
 
 def fiber_model(scene: Scene, surface: Surface, morph: arch.Morph) -> FiberModel:
     """Nbf = round(ρ A) with ρ = 150 fibers / the bipennate insertion area, F0 = Nbf × 1000/150
-    N (both overridable), as in the paper; the polylines checked to lie inside the surface."""
+    N, as in the paper, or F0 = σ0 × PCSA (``fibers.specific_tension``; PCSA = the belly's
+    volume over the fibers' mean optimal length), or given; the polylines checked to lie
+    inside the surface."""
     f = scene.fibers
     if f.file is not None:
         fibers = read_polylines(scene, "fibers.file", f.file, f.segments_per_fiber)
@@ -293,7 +295,22 @@ def fiber_model(scene: Scene, surface: Surface, morph: arch.Morph) -> FiberModel
                              f"gives {n} fibers × {f.segments_per_fiber} segments, more than "
                              f"{MAX_SEGMENTS:.0e}")
         fibers = arch.make_fibers(f.architecture, n, f.segments_per_fiber, morph)
+    pcsa = 0.0
+    if f.file is None and morph is not None:
+        lengths = np.linalg.norm(np.diff(fibers.points[fibers.segments], axis=1)[:, 0], axis=1)
+        optimal = lengths.sum() / n / f.rest_stretch  # the mean Lc0
+        pcsa = arch.belly_volume(morph) / optimal
     F0 = f.max_isometric_force or f.reference_force * n / f.reference_fibers
+    if f.specific_tension > 0:
+        if f.max_isometric_force > 0:
+            raise SceneError("fibers.specific_tension", f.specific_tension,
+                             f"gives F0, and so does fibers.max_isometric_force = "
+                             f"{f.max_isometric_force:g}: give one of them")
+        if pcsa <= 0:
+            raise SceneError("fibers.specific_tension", f.specific_tension,
+                             "needs the template's fibers in a muscle's belly for the PCSA "
+                             "(fibers.file or a box has none): give fibers.max_isometric_force")
+        F0 = f.specific_tension * pcsa
     outside = ~surface.inside(fibers.points)
     if np.any(outside):
         p = fibers.points[np.flatnonzero(outside)[0]]
@@ -303,7 +320,7 @@ def fiber_model(scene: Scene, surface: Surface, morph: arch.Morph) -> FiberModel
             f"surface, e.g. at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m",
         )
     return FiberModel(f.architecture, fibers, hill_law(scene), F0, n, f.rest_stretch, morph,
-                      area, reference)
+                      area, reference, pcsa)
 
 
 def read_polylines(scene: Scene, key: str, name: str, segments: int) -> arch.FiberSet:

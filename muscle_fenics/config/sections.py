@@ -205,7 +205,12 @@ class FibersSection:
         0, "number of fibers Nbf (0: insertion area × the reference density)", _fiber_count
     )
     max_isometric_force: float = setting(
-        0.0, "F0 of the whole muscle, N (0: the reference force per fiber × Nbf)",
+        0.0, "F0 of the whole muscle, N (0: from specific_tension, else the reference force "
+        "per fiber × Nbf)", non_negative,
+    )
+    specific_tension: float = setting(
+        0.0, "σ0, Pa: F0 = σ0 × PCSA, PCSA = the belly's volume over the fibers' mean optimal "
+        "length (template fibers; 0: max_isometric_force or the reference density)",
         non_negative,
     )
     reference_fibers: int = setting(150, "the paper's bipennate fiber count", between(1, 100_000))

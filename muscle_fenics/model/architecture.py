@@ -123,6 +123,16 @@ class Morph:
         return np.stack([x, s * d[..., 0], s * d[..., 1]], axis=-1)
 
 
+def belly_volume(morph: Morph, n: int = 64) -> float:
+    """V = ∫ π r(x)² dx from x_a to x_b (Gauss–Legendre, n points): the muscle tissue between
+    the junctions, whole cross-sections (not only the fibers' ``margin``), m³."""
+    t, w = np.polynomial.legendre.leggauss(n)
+    half = 0.5 * (morph.x_b - morph.x_a)
+    x = morph.x_a + half * (t + 1.0)
+    r = np.asarray(morph.radius(x), dtype=np.float64)
+    return float(half * np.sum(w * np.pi * r**2))
+
+
 def surface_area(morph: Morph, u_range, v_range, w_value=None, u_value=None, n=64) -> float:
     """Area of the morphed template face w = w_value (u, v ranges) or u = u_value
     (v, w ∈ [0, 1]), by triangulating an n × n grid of it."""

@@ -138,7 +138,8 @@ class HeldPoints:
 class FiberModel:
     """The fibers: ``fibers`` (polylines, m), their Hill ``law``, the whole muscle's maximal
     isometric force ``F0`` (N) shared by ``n_fibers`` fibers, the rest stretch λ_rest = L/Lc0,
-    and the architecture (for the continuum field of the reference)."""
+    the architecture (for the continuum field of the reference) and the physiological
+    cross-sectional area ``pcsa`` = V_belly / L̄c0 (m²; 0: unknown, fibers from a file)."""
 
     architecture: arch.Architecture
     fibers: arch.FiberSet
@@ -149,6 +150,7 @@ class FiberModel:
     morph: arch.Morph
     insertion_area: float
     reference_area: float
+    pcsa: float = 0.0
 
     def field(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(a0, n_A): fiber direction and density (fibers per unit area across them) at

@@ -32,7 +32,8 @@ class GridSetup:
 
 @dataclass(frozen=True, slots=True)
 class FiberSummary:
-    """The fiber model: architecture (None: no fibers), counts, F0, insertion area."""
+    """The fiber model: architecture (None: no fibers), counts, F0, insertion area, PCSA and
+    F0 over it (0: no PCSA, fibers from a file)."""
 
     n_fibers: int = 0
     n_segments: int = 0
@@ -40,6 +41,8 @@ class FiberSummary:
     insertion_area_m2: float = 0.0
     architecture: str | None = None
     reference_insertion_area_m2: float | None = None
+    pcsa_m2: float = 0.0
+    F0_per_pcsa_Pa: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
