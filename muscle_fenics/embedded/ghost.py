@@ -78,6 +78,10 @@ class GhostPenalty:
         blocks, inverse = np.unique(key, return_inverse=True)
         values = np.zeros((len(blocks), 9))
         np.add.at(values, (inverse, 3 * (rows % 3) + aj % 3), av)
+        # the faces between hexes at least φ_full full (w_F = 0) leave exact zeros in G's
+        # pattern (the form runs over every interior face): they do not widen the Jacobian's
+        keep = np.any(values != 0.0, axis=1)
+        blocks, values = blocks[keep], values[keep]
         n_col = self.G.getSize()[1] // 3
         brow, bcol = blocks // n_col, blocks % n_col
         row_ids, counts = np.unique(brow, return_counts=True)
