@@ -232,9 +232,9 @@ def _mechanical_energy(sim, energy_form) -> float:
 
 @pytest.mark.slow
 @pytest.mark.skip_in_parallel
-@pytest.mark.parametrize("scheme, steps", [("linearized", 4_000), ("newton", 2_000)])
+@pytest.mark.parametrize("scheme, steps", [("linearized", 2_000), ("newton", 1_000)])
 def test_long_damped_run_keeps_its_energy_bounded(scheme, steps):
-    """4·10³ steps (Δt = 1 ms, 4 s, 80 damping times; `newton` 2·10³: the linearized scheme's
+    """2·10³ steps (Δt = 2 ms, 4 s, 80 damping times; `newton` 10³: the linearized scheme's
     single iteration per step is the one that could accumulate an error) of the parallel muscle
     after a sudden a = 0.5, damped by α = 20 /s: with the activation constant, KE + stored
     energy (matrix, springs, the fibers' fl potential) is a Lyapunov function of the
@@ -247,16 +247,17 @@ def test_long_damped_run_keeps_its_energy_bounded(scheme, steps):
 
     # the coarsest lattice (grid.cells = 1: one belly hex and the tendons'): the scheme is
     # under test, not the grid
+    dt = 4.0 / steps if scheme == "linearized" else 2.0 / steps
     overrides = ["grid.cells=1", "output.fields_every=0", "activation.constant=0.5",
-                 "solver.dt=0.001",
-                 f"solver.t_end={steps * 1e-3}", "solver.rayleigh_mass=20.0",
+                 f"solver.dt={dt}",
+                 f"solver.t_end={steps * dt}", "solver.rayleigh_mass=20.0",
                  f"solver.scheme={scheme}"]
     sim = build(load_scene(SCENES / "parallel.toml", overrides))
     energy = SplitForm(sim.stepper.physics.energy)
     E, forces = [], []
     for k in range(steps):
-        sim.stepper.advance(k * 1e-3, (k + 1) * 1e-3)
-        if k % 20 == 0 or k == steps - 1:
+        sim.stepper.advance(k * dt, (k + 1) * dt)
+        if k % 10 == 0 or k == steps - 1:
             E.append(_mechanical_energy(sim, energy))
             forces.append(sim.tendon_forces()["insertion"])
     E, forces = np.array(E), np.array(forces)

@@ -132,6 +132,7 @@ def test_fiber_counts_follow_the_paper_density():
         assert p.F0 == pytest.approx(1000.0 * p.n_fibers / 150)
 
 
+@pytest.mark.skip_in_parallel  # the physics; 2 ranks = serial: test_fibers_on_two_ranks_*
 def test_parallel_fibers_and_the_wire():
     """The paper: parallel multi-fiber force equals the wire's (a·F0). It is bounded by it
     (fl ≤ 1, and fv → 1 once the ramp is over) and approaches it as the tendons stiffen, but
