@@ -89,12 +89,16 @@ def test_penalty_is_symmetric_positive_semidefinite(muscle):
     assert np.linalg.eigvalsh(G).min() > -1e-9 * np.abs(G).max()
 
 
-def test_no_penalty_between_hexes_at_least_half_full(muscle):
+def test_no_penalty_between_hexes_at_least_half_full(muscle, comm):
+    """Between hexes at least half full the penalty is zero and adds nothing to the
+    Jacobian's pattern (its node pairs are those of its nonzero blocks only)."""
     n = len(muscle.disc.cells.phi_cell["muscle"].x.array)
     g = _penalty(muscle, np.full(n, 0.5))
     assert g.G.norm() == 0.0
+    assert comm.allreduce(len(g.node_pairs()[0])) == 0
     g = _penalty(muscle, np.full(n, 0.25))
     assert g.G.norm() > 0.0
+    assert comm.allreduce(len(g.node_pairs()[0])) > 0
 
 
 def test_boxes_have_no_cut_hexes():
