@@ -101,7 +101,7 @@ def test_specific_tension_times_the_pcsa_of_a_cylinder():
     λ_rest = 1.25 the optimal length is L / 1.25, the PCSA 1.25 π r². The shipped scenes'
     F0 over their PCSA is reported (the paper's fiber density: ≈ 25 N/cm² parallel, ≈ 66–68
     pennate and bipennate, whose fibers are shorter at the same density)."""
-    r, sigma = 0.012, 25e4  # 25 N/cm² (Zajac 1989)
+    r, sigma = 0.012, 25e4  # 25 N/cm² (human knee extensors, Narici et al. 1992)
     cylinder = {"belly_radius": r, "tendon_radius": r}
     for stretch in (1.0, 1.25):
         m = _fiber_model({"architecture": "parallel", "specific_tension": sigma,
@@ -119,11 +119,7 @@ def test_specific_tension_times_the_pcsa_of_a_cylinder():
 def test_fiber_counts_follow_the_paper_density():
     """Bipennate fixed at 150 fibers / 1000 N; the others from their insertion areas at the
     same density (paper: 24 / 150 / 188 fibers, 160 / 1000 / 1254 N)."""
-    plans = {}
-    for arch in Architecture:
-        scene = scene_from_dict({"fibers": {"architecture": arch.value}})
-        surface = make_surface(scene)
-        plans[arch] = fiber_model(scene, surface, make_morph(scene, surface))
+    plans = {arch: _fiber_model({"architecture": arch.value}) for arch in Architecture}
     bip = plans[Architecture.BIPENNATE]
     assert bip.n_fibers == 150 and bip.F0 == pytest.approx(1000.0)
     for p in plans.values():

@@ -416,7 +416,7 @@ def _check(args, p, cost) -> None:
           f"(surface {muscle.surface.volume:.6g} m³)")
     if muscle.fibers is not None:
         fm = muscle.fibers
-        pcsa = (f", PCSA {fm.pcsa * 1e4:.4g} cm² (F0 / PCSA = {1e-4 * fm.F0 / fm.pcsa:.3g} "
+        pcsa = (f", PCSA {fm.pcsa * 1e4:.4g} cm² (F0 / PCSA = {1e-4 * fm.stress_at_F0:.3g} "
                 f"N/cm²)" if fm.pcsa > 0 else "")
         print(f"{fm.architecture.value} fibers: {fm.n_fibers} × "
               f"{fm.fibers.segments_per_fiber} segments, F0 = {fm.F0:.4g} N, "

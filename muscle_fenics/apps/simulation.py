@@ -238,7 +238,7 @@ def _fiber_summary(model: FiberModel | None, fibers: Fibers | None) -> FiberSumm
                         insertion_area_m2=model.insertion_area,
                         architecture=model.architecture.value,
                         reference_insertion_area_m2=model.reference_area, pcsa_m2=model.pcsa,
-                        F0_per_pcsa_Pa=model.F0 / model.pcsa if model.pcsa > 0 else 0.0)
+                        F0_per_pcsa_Pa=model.stress_at_F0)
 
 
 def build(scene: Scene, comm=None, plan: Plan | None = None) -> Simulation:

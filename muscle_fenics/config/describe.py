@@ -296,10 +296,8 @@ def fiber_model(scene: Scene, surface: Surface, morph: arch.Morph) -> FiberModel
                              f"{MAX_SEGMENTS:.0e}")
         fibers = arch.make_fibers(f.architecture, n, f.segments_per_fiber, morph)
     pcsa = 0.0
-    if f.file is None and morph is not None:
-        lengths = np.linalg.norm(np.diff(fibers.points[fibers.segments], axis=1)[:, 0], axis=1)
-        optimal = lengths.sum() / n / f.rest_stretch  # the mean Lc0
-        pcsa = arch.belly_volume(morph) / optimal
+    if f.file is None and morph is not None:  # the belly's volume over the mean Lc0
+        pcsa = arch.belly_volume(morph) / (rest_fiber_geometry(fibers)[0] / f.rest_stretch)
     F0 = f.max_isometric_force or f.reference_force * n / f.reference_fibers
     if f.specific_tension > 0:
         if f.max_isometric_force > 0:

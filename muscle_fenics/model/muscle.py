@@ -152,6 +152,11 @@ class FiberModel:
     reference_area: float
     pcsa: float = 0.0
 
+    @property
+    def stress_at_F0(self) -> float:
+        """F0 / PCSA, Pa (0: no PCSA)."""
+        return self.F0 / self.pcsa if self.pcsa > 0 else 0.0
+
     def field(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(a0, n_A): fiber direction and density (fibers per unit area across them) at
         points, from the template curves (:func:`muscle_fenics.model.architecture.fiber_field`)."""
