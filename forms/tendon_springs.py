@@ -33,8 +33,9 @@ from muscle_fenics.laws.springs import SpringLaw
 
 def spring_energy(F, a0, stiffness, law: SpringLaw):
     """Ψ_s = ½ k (λ − 1)², λ = |F a0| (the fibers' stretch), k = n_A E A (N per unit area:
-    the springs' stiffness density); for ``tension_only`` 0 where λ ≤ 1."""
+    the springs' stiffness density); for ``tension_only`` 0 where λ < 1 (its tangent at λ = 1
+    the tension side's k, as laws/springs.py)."""
     e = fiber_stretch(F, a0) - 1.0
     if law == SpringLaw.LINEAR:
         return 0.5 * stiffness * e ** 2
-    return ufl.conditional(ufl.gt(e, 0.0), 0.5 * stiffness * e ** 2, 0.0)
+    return ufl.conditional(ufl.ge(e, 0.0), 0.5 * stiffness * e ** 2, 0.0)

@@ -317,3 +317,40 @@ def test_continuum_springs_store_the_lines_energy_only_in_tension(eps):
         fd.scale(1.0 / (2 * h))
         fd.axpy(-1.0, Jw)
         assert fd.norm() <= 1e-6 * max(Jw.norm(), 1e-12 * k)
+
+
+def test_collagen_at_its_slack_length_has_the_tension_sides_tangent():
+    """At λ = 1 exactly (every spring at rest, where the first step of a run starts) the
+    tension-only law's tangent is the loaded side's E A, not the slack side's zero: both are
+    elements of the semismooth Newton's generalised Jacobian there, and a tendon that the
+    first step loads is the loaded side (on the shipped pennate scene it halves that step's
+    Newton iterations, docs/findings.md). The embedded springs and the continuum springs."""
+    import dolfinx
+    import dolfinx.fem.petsc
+    import ufl
+    from mpi4py import MPI
+
+    from muscle_fenics.forms.tendon_springs import spring_energy
+    from muscle_fenics.laws.springs import spring_tension
+
+    EA = 2.5e3
+    T, T_lam = spring_tension(np.array([1.0, 1.0 - 1e-12, 1.0 + 1e-12]), EA,
+                              SpringLaw.TENSION_ONLY)
+    assert T[:2].tolist() == [0.0, 0.0]
+    assert T_lam.tolist() == [EA, 0.0, EA]
+
+    comm = MPI.COMM_WORLD
+    mesh = dolfinx.mesh.create_unit_cube(comm, 1, 1, 1)
+    V = dolfinx.fem.VectorFunctionSpace(mesh, ("Lagrange", 1))
+    u = dolfinx.fem.Function(V)
+    k = 3.0e4
+    Psi = spring_energy(ufl.Identity(3) + ufl.grad(u), ufl.as_vector([1.0, 0.0, 0.0]), k,
+                        SpringLaw.TENSION_ONLY) * ufl.dx
+    J = ufl.derivative(ufl.derivative(Psi, u, ufl.TestFunction(V)), u, ufl.TrialFunction(V))
+    A = dolfinx.fem.petsc.assemble_matrix(dolfinx.fem.form(J))
+    A.assemble()
+    w = dolfinx.fem.Function(V)  # the uniform stretch mode u = (x, 0, 0)
+    w.interpolate(lambda X: np.stack([X[0], 0 * X[1], 0 * X[2]]))
+    Aw = w.vector.duplicate()
+    A.mult(w.vector, Aw)
+    assert w.vector.dot(Aw) == pytest.approx(k, rel=1e-12)  # ∫ k (∂w_x/∂x)² dx

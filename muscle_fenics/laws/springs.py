@@ -8,7 +8,10 @@
   as the aponeurosis' collagen in muscle_fenics/laws/membrane.py (I4 > 1), FEBio's fiber
   materials, the Holzapfel–Gasser–Ogden switch and OpenSim's tendon force–length curve (zero
   below the slack length). W is C¹ in λ; the tangent ∂T/∂λ jumps from E A to 0 at λ = 1
-  (Newton is semismooth there).
+  (Newton is semismooth there) and is E A at λ = 1 itself: at rest, where every spring sits
+  on the switch, the first Newton iteration then sees the tendon it is about to load (with
+  the slack side's 0 it stretched the tendons unresisted and the line search cut the steps
+  back: 12 instead of 6 iterations for the first step of the pennate scene).
 - ``linear``: T = E A (λ − 1) in tension and in compression (the paper's springs). A
   compressed spring's geometric stiffness T / l is negative across it: with E A ≫ the tendon
   matrix's shear stiffness the tendon then loses ellipticity past 1 − λ ≈ μ / (n_A E A), 2–3 %
@@ -43,7 +46,7 @@ def _strain(lam, law: SpringLaw) -> np.ndarray:
 def spring_tension(lam: np.ndarray, EA: float, law: SpringLaw) -> tuple[np.ndarray, np.ndarray]:
     """(T, ∂T/∂λ) of springs of axial stiffness ``EA`` at stretches ``lam``."""
     e = _strain(lam, law)
-    stiffness = np.full_like(e, EA) if law == SpringLaw.LINEAR else np.where(e > 0.0, EA, 0.0)
+    stiffness = np.full_like(e, EA) if law == SpringLaw.LINEAR else np.where(np.asarray(lam) >= 1.0, EA, 0.0)
     return EA * e, stiffness
 
 
