@@ -46,8 +46,9 @@ def _strain(lam, law: SpringLaw) -> np.ndarray:
 def spring_tension(lam: np.ndarray, EA: float, law: SpringLaw) -> tuple[np.ndarray, np.ndarray]:
     """(T, ∂T/∂λ) of springs of axial stiffness ``EA`` at stretches ``lam``."""
     e = _strain(lam, law)
-    stiffness = np.full_like(e, EA) if law == SpringLaw.LINEAR else np.where(np.asarray(lam) >= 1.0, EA, 0.0)
-    return EA * e, stiffness
+    if law == SpringLaw.LINEAR:
+        return EA * e, np.full_like(e, EA)
+    return EA * e, np.where(np.asarray(lam) >= 1.0, EA, 0.0)  # λ = 1: the loaded side
 
 
 def segments_energy(lam: np.ndarray, rest_length: np.ndarray, EA: float,
