@@ -136,6 +136,12 @@ CASES = {
         retired="760450d"),
     "align-triquadratic": Case("align-sheets with triquadratic hexes", (
         "grid.align_sheets=true", "grid.degree=2"), (), ("bipennate",), True),
+    "serendipity": Case("20-node serendipity hexes on the same lattice (grid.element = "
+                        "'serendipity', degree 2: the triquadratic rules, half its dofs)",
+                        (*BASE, "grid.degree=2", 'grid.element="serendipity"')),
+    "align-serendipity": Case("align-sheets with serendipity hexes", (
+        "grid.align_sheets=true", "grid.degree=2", 'grid.element="serendipity"'), (),
+        ("bipennate",), True),
 }
 CELLS = (18, 30, 80, 150)
 ARCHS = ("pennate", "bipennate")

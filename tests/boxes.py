@@ -7,13 +7,14 @@ from muscle_fenics.config.scene import scene_from_dict
 
 
 def box_scene(tissue="muscle", stretch=1.2, cells=(3, 1, 1), kind="roller",
-              volumetric="reduced", steps=4, sampling=1.0, degree=1):
+              volumetric="reduced", steps=4, sampling=1.0, degree=1, element="lagrange"):
     """Quasi-static stretch of the box in ``steps`` load steps (``sampling``: the grid's
-    energy sampling; ``degree``: trilinear or triquadratic hexes)."""
+    energy sampling; ``degree``, ``element``: trilinear, triquadratic or serendipity
+    hexes)."""
     return scene_from_dict({
         "geometry": {"kind": "box", "size": [0.03, 0.01, 0.01]},
         "grid": {"cells": list(cells), "volumetric": volumetric,
-                 "energy_sampling": sampling, "degree": degree},
+                 "energy_sampling": sampling, "degree": degree, "element": element},
         "materials": {"matrix": tissue},
         "boundary": {"kind": kind, "stretch": stretch},
         # a fresh factorisation per Newton iteration: above 500 dofs the kept one's GMRES

@@ -177,6 +177,7 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
     monkeypatch.setenv("MUSCLE_FENICS_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(autores, "CANDIDATES", (1, 18, 40, 80))  # the suite's time budget
     monkeypatch.setattr(autores, "TRIQUADRATIC", (18,))
+    monkeypatch.setattr(autores, "SERENDIPITY", (18,))
     tol = 0.15  # the shortened protocol (a 20 ms ramp) is no accuracy test: the mechanism is
     args = ["run", str(SCENES / "parallel.toml"), "--quiet", "--tolerance", str(tol),
             "--set", "solver.t_end=0.02", "--set", "reference.cell_size=0.014",
@@ -189,14 +190,17 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
     table = json.loads(table_file.read_text())
     row, _ = choose(table, tol)
     coarser = [r for r in table["rows"] if r["n_cells"] is not None
-               and r["degree"] == row["degree"] and r["n_cells"] < row["n_cells"]]
+               and (r["degree"], r["element"]) == (row["degree"], row["element"])
+               and r["n_cells"] < row["n_cells"]]
     assert row["error"] <= tol and all(r["error"] > tol for r in coarser)
     assert all(r["peak_error"] <= r["error"] + 1e-12 for r in table["rows"] if r["error"])
-    assert [r["degree"] for r in table["rows"] if r["error"] is not None] == [1] * 4 + [2]
+    assert [(r["degree"], r["element"]) for r in table["rows"] if r["error"] is not None] \
+        == [(1, "lagrange")] * 4 + [(2, "lagrange"), (2, "serendipity")]
     assert table["t_end_s"] == 0.02
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["n_cells"] == row["n_cells"]
     assert summary["displacement_degree"] == row["degree"]
+    assert summary["displacement_element"] == row["element"]
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     assert "cached" in capsys.readouterr().out
     assert main([*args, "--calibrate-until", "0.01", "--out", str(tmp_path / "w")]) == 0
@@ -209,14 +213,14 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
     assert status == 2 and "nothing to calibrate against" in capsys.readouterr().err
 
 
-def test_auto_resolution_takes_the_cheaper_of_the_degrees_coarsest_grids():
-    """Per degree the coarsest grid within the tolerance; of those the one that cost less
+def test_auto_resolution_takes_the_cheapest_of_the_elements_coarsest_grids():
+    """Per element the coarsest grid within the tolerance; of those the one that cost less
     per step in the calibration; none within: the most accurate."""
     from muscle_fenics.apps.autores import choose
 
-    def row(cells, degree, error, ms):
-        return {"grid_cells": cells, "degree": degree, "n_cells": cells, "peak_N": 1.0,
-                "error": error, "ms_per_step": ms}
+    def row(cells, degree, error, ms, element="lagrange"):
+        return {"grid_cells": cells, "degree": degree, "element": element, "n_cells": cells,
+                "peak_N": 1.0, "error": error, "ms_per_step": ms}
 
     table = {"reference_peak_N": 1.0, "reference_cells": 9, "reference_cell_size_m": 0.006,
              "t_end_s": 0.2, "rows": [
@@ -229,6 +233,13 @@ def test_auto_resolution_takes_the_cheaper_of_the_degrees_coarsest_grids():
     assert (chosen["n_cells"], chosen["degree"]) == (20, 2) and "grid.degree = 2" in why
     chosen, why = choose(table, 0.005)
     assert (chosen["n_cells"], chosen["degree"]) == (40, 2) and "no candidate" in why
+    # a serendipity grid within the tolerance and cheaper than the triquadratic one
+    table["rows"] += [row(20, 2, 0.028, 120.0, "serendipity"),
+                      row(46, 2, 0.022, 210.0, "serendipity")]
+    assert choose(table, 0.03)[0]["n_cells"] == 170  # still the cheapest: 60 ms
+    chosen, why = choose(table, 0.025)
+    assert (chosen["n_cells"], chosen["element"]) == (46, "serendipity")
+    assert "grid.element = serendipity" in why and "46 S2: 2.2 %" in why
 
 
 @pytest.mark.skip_in_parallel

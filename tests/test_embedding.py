@@ -109,3 +109,26 @@ def test_J_reproduces_quadratic_fields_in_p2_tetrahedra(comm):
         Embedding(V, outside, tolerance=5e-5)
     near = Embedding(V, outside, tolerance=2e-4)
     assert comm.allreduce(len(near.owned)) == 1
+
+
+@pytest.mark.parametrize("family, n_shape", [("Lagrange", 27), ("S", 20)])
+def test_J_reproduces_quadratic_fields_in_quadratic_hexes(space, family, n_shape):
+    """On the grid's hexes, triquadratic (27 nodes) and serendipity (20 nodes, whose edge
+    dofs are moments, not point values): J evaluates the space's own basis in DOLFINx's
+    cell-dof order, so a complete quadratic field, which both represent, is reproduced at
+    the embedded points to round-off."""
+    V1, surface = space
+    V = dolfinx.fem.VectorFunctionSpace(V1.mesh, (family, 2))
+    p = _points(surface, 400, seed=5)
+
+    def field(x):
+        return np.stack([x[0] ** 2 + 3 * x[1] * x[2], x[1] - 2 * x[0] * x[2],
+                         x[2] ** 2 + x[0] * x[1]])
+
+    u = dolfinx.fem.Function(V)
+    u.interpolate(field)
+    u.x.scatter_forward()
+    emb = Embedding(V, p)
+    assert emb.N.shape[1] == n_shape
+    assert np.max(np.abs(emb.positions(u.x.array) - field(p[emb.owned].T).T)) < 1e-14
+    assert V.mesh.comm.allreduce(len(emb.owned)) == len(p)

@@ -182,7 +182,9 @@ def test_wire_needs_an_architecture():
 @pytest.mark.parametrize("arch, grid", [
     ("bipennate", ["--set", "solver.t_end=0.05"]),
     ("pennate", ["--set", "solver.t_end=0.02", "--set", "grid.degree=2"]),
-], ids=["bipennate-trilinear", "pennate-triquadratic"])
+    ("pennate", ["--set", "solver.t_end=0.02", "--set", "grid.degree=2",
+                 "--set", "grid.element='serendipity'"]),
+], ids=["bipennate-trilinear", "pennate-triquadratic", "pennate-serendipity"])
 def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, tmp_path):
     args = ["run", str(SCENES / f"{arch}.toml"), "--quiet", *grid,
             "--set", "activation.constant=0.3", "--set", "fibers.segments_per_fiber=6"]
@@ -193,6 +195,8 @@ def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, tmp_path):
     if arch == "bipennate":  # the paper's bipennate muscle has 150 fibers by definition
         assert summary["n_fibers"] == 150
     assert summary["displacement_degree"] == (2 if "grid.degree=2" in grid else 1)
+    assert summary["displacement_element"] == ("serendipity" if "grid.element='serendipity'"
+                                               in grid else "lagrange")
 
 
 # the schemes' physics, one rank (on two: test_fibers_on_two_ranks_give_the_serial_forces)

@@ -50,22 +50,27 @@ def _numpy_energy(Fn, law):
             + law.C11 * a * b + 0.5 * law.K * (J - 1) ** 2)
 
 
-@pytest.mark.parametrize("degree", [1, 2])
+@pytest.mark.parametrize("degree, element", [(1, "lagrange"), (2, "lagrange"),
+                                             (2, "serendipity")])
 @pytest.mark.parametrize("volumetric", ["reduced", "full"])
 @pytest.mark.parametrize("tissue, stretch", [
     ("muscle", 1.3), ("muscle", 0.8), ("tendon", 1.1), ("tendon", 0.9),
 ])
-def test_uniaxial_stretch_matches_the_closed_form(tissue, stretch, volumetric, degree):
-    scene = box_scene(tissue, stretch, volumetric=volumetric, degree=degree)
+def test_uniaxial_stretch_matches_the_closed_form(tissue, stretch, volumetric, degree, element):
+    scene = box_scene(tissue, stretch, volumetric=volumetric, degree=degree, element=element)
     sim = solve(scene)
     P11, mu = uniaxial(stretch, LAWS[tissue])
     area = 0.01 * 0.01
     force = sim.tendon_forces()
     assert force["insertion"] == pytest.approx(P11 * area, rel=1e-3)
     assert force["origin"] == pytest.approx(P11 * area, rel=1e-3)
-    # lateral contraction: u_y = (μ - 1) y everywhere (homogeneous deformation)
-    x = sim.u.function_space.tabulate_dof_coordinates()
-    uy = sim.u.x.array.reshape(-1, 3)[:, 1]
+    # lateral contraction: u_y = (μ - 1) y everywhere (homogeneous deformation), read at the
+    # vertices (the serendipity hex's edge dofs are moments, not point values)
+    u1 = dolfinx.fem.Function(dolfinx.fem.VectorFunctionSpace(sim.u.function_space.mesh,
+                                                             ("Lagrange", 1)))
+    u1.interpolate(sim.u)
+    x = u1.function_space.tabulate_dof_coordinates()
+    uy = u1.x.array.reshape(-1, 3)[:, 1]
     assert np.allclose(uy, (mu - 1) * x[:, 1], atol=1e-6 * 0.01)
 
 
@@ -112,8 +117,9 @@ def test_energy_sampling_softens_the_bending_of_coarse_hexes(comm):
     assert half == pytest.approx(0.5 * full, rel=1e-6)
 
 
-def _clamped_force(cells, volumetric):
-    scene = box_scene("muscle", 1.2, cells=cells, kind="clamped", volumetric=volumetric)
+def _clamped_force(cells, volumetric, degree=1, element="lagrange"):
+    scene = box_scene("muscle", 1.2, cells=cells, kind="clamped", volumetric=volumetric,
+                      degree=degree, element=element)
     return solve(scene).tendon_forces()["insertion"]
 
 
@@ -130,6 +136,20 @@ def test_clamped_block_converges_at_the_order_of_its_edge_singularity():
     diffs = np.abs(np.diff(forces))
     order = np.log(diffs[0] / diffs[1]) / np.log(2.0)
     assert 0.95 < order < 1.45, forces
+
+
+def test_serendipity_hexes_do_not_lock():
+    """The clamped block stretched by 20 % (K/μ0 ≈ 1e4) on 6×2×2 hexes: the 20-node
+    serendipity hex with Ψ_vol at 2×2×2 points (8 volume constraints per hex on 4 nodes' dofs
+    per hex of the lattice, a tighter ratio than the triquadratic hex's) gives the
+    triquadratic reaction within 1 % (measured +0.4 %; the locking plain penalty on trilinear
+    hexes is 54× too stiff here, docs/benchmarks.md), and, quadratic, below the trilinear
+    one (which converges to it from above: measured 3.156 / 3.093 / 3.081 N trilinear /
+    serendipity / triquadratic; 12×4×4: 3.092 / 3.074 / 3.061 N)."""
+    forces = {element: _clamped_force((6, 2, 2), "reduced", 2, element)
+              for element in ("lagrange", "serendipity")}
+    assert forces["serendipity"] == pytest.approx(forces["lagrange"], rel=0.01)
+    assert forces["serendipity"] < _clamped_force((6, 2, 2), "reduced")
 
 
 @pytest.mark.parametrize("sampling", [1.0, 0.3])

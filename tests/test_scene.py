@@ -54,6 +54,9 @@ BAD = [
      "[grid]\nenergy_sampling = 0.5\nvolumetric = 'full'", "grid.energy_sampling = 0.5"),
     ("energy sampling on triquadratic hexes", "[grid]\nenergy_sampling = 0.5\ndegree = 2",
      "grid.energy_sampling = 0.5"),
+    ("trilinear serendipity hexes", "[grid]\nelement = 'serendipity'",
+     "grid.element = 'serendipity': the serendipity hex is quadratic: it needs degree = 2"),
+    ("an unknown hex element", "[grid]\nelement = 'hermite'", "grid.element"),
     ("grid degree 3", "[grid]\ndegree = 3", "grid.degree"),
     ("aspect with a fixed lattice", "[geometry]\nkind = 'box'\n[grid]\ncells = [3, 1, 1]\n"
      "aspect = 0.5", "grid.aspect = 0.5"),

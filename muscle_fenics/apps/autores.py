@@ -4,15 +4,17 @@
 the scene is run with its own physics — its activation, Δt and materials, with ``newton`` and
 to min(t_end, T) (T = 0.2 s by default; ``--calibrate-until 0``: the whole t_end) — on the fine
 reference (``reference.cell_size``) and on the embedded grids ``grid.cells`` ∈ CANDIDATES
-(trilinear) and ∈ TRIQUADRATIC (``grid.degree = 2``). The
+(trilinear), ∈ TRIQUADRATIC (``grid.degree = 2``) and ∈ SERENDIPITY (``grid.degree = 2``,
+``grid.element = 'serendipity'``). The
 error of a grid is its force time course's: max_t |F(t) − F_ref(t)| / max_t |F_ref| over the
 window (F_ref interpolated at the grid's step times), which bounds the peak-force error too.
 The table goes to ``calibration-HASH.json`` in the cache folder (``$MUSCLE_FENICS_CACHE``,
 default ``~/.cache/muscle_fenics``), HASH covering the scene's physics (everything but the
-grid, solver scheme and output keys), the window and the candidates. Per degree the coarsest
-candidate whose error is below the tolerance qualifies; of the (at most two) qualifying grids
-the one whose calibration run cost less per step is chosen (the triquadratic hex costs
-≈ 5× a trilinear one of the same lattice per dof: hexes and dofs do not rank the two); if
+grid, solver scheme and output keys), the window and the candidates. Per element (trilinear,
+triquadratic, serendipity) the coarsest candidate whose error is below the tolerance
+qualifies; of the (at most three) qualifying grids the one whose calibration run cost less
+per step is chosen (a triquadratic hex costs ≈ 5× a trilinear one of the same lattice per
+dof, a serendipity hex about half a triquadratic one: hexes and dofs do not rank them); if
 none qualifies, the most accurate candidate. The run uses it. The coarse error
 is not monotone in the hex count (README "The trade"), hence a measured table rather than a
 rate; a window shorter than the run can pick a grid that is lucky only early on.
@@ -33,7 +35,18 @@ TRIQUADRATIC = (18, 30, 36, 55, 80, 85)
 88 hexes: the tendon-aligned lattice's count is not monotone in ``grid.cells``; no step above
 1.5 between neighbours, as the triquadratic error falls steeply there; from ≈ 170 hexes a step
 costs more than the 6 mm reference's; docs/findings.md)."""
+SERENDIPITY = (18, 30, 36, 55, 80, 85)
+"""``grid.cells`` tried with serendipity hexes (the triquadratic ladder's lattices; over 8
+lattice shifts of the pennate scene 0.3–0.7 points less accurate than triquadratic hexes at
+about half their cost per step, docs/findings.md)."""
 CALIBRATION_END = 0.2
+
+
+def ladder() -> list[tuple[int, str, int]]:
+    """(degree, element, grid.cells) of every candidate, in calibration order."""
+    return [*((1, "lagrange", c) for c in CANDIDATES),
+            *((2, "lagrange", c) for c in TRIQUADRATIC),
+            *((2, "serendipity", c) for c in SERENDIPITY)]
 
 
 class CalibrationError(RuntimeError):
@@ -48,7 +61,7 @@ def physics_key(scene) -> str:
     """A hash of what the calibration depends on (not the grid, scheme, output; the
     candidate grids)."""
     d = dataclasses.asdict(scene)
-    d["candidates"] = [list(CANDIDATES), list(TRIQUADRATIC)]
+    d["candidates"] = [list(CANDIDATES), list(TRIQUADRATIC), list(SERENDIPITY)]
     for k in ("grid", "output", "path"):
         d.pop(k, None)
     d["solver"] = {k: v for k, v in d["solver"].items()
@@ -90,11 +103,11 @@ def calibrate(scene_path: Path, overrides: list[str], comm,
         raise CalibrationError(f"the reference's peak tendon force up to t = {end} s is "
                                f"{peak_ref:.3g} N: nothing to calibrate against (no activation?)")
     rows = []
-    for degree, cells in [*((1, c) for c in CANDIDATES), *((2, c) for c in TRIQUADRATIC)]:
-        grid = {"grid_cells": cells, "degree": degree}
+    for degree, element, cells in ladder():
+        grid = {"grid_cells": cells, "degree": degree, "element": element}
         try:
-            r = _run(scene_path, common + [f"grid.cells={cells}", f"grid.degree={degree}"],
-                     comm)
+            r = _run(scene_path, common + [f"grid.cells={cells}", f"grid.degree={degree}",
+                                           f"grid.element={element}"], comm)
             F_ref = np.interp(r["times"], ref["times"], ref["forces"])
             error = float(np.max(np.abs(np.asarray(r["forces"]) - F_ref))) / peak_ref
             rows.append({**grid, "n_cells": r["n_cells"], "n_dofs": r["n_dofs"],
@@ -112,20 +125,25 @@ def calibrate(scene_path: Path, overrides: list[str], comm,
     return table
 
 
+def _family(r: dict) -> tuple[int, str]:
+    return r["degree"], r.get("element", "lagrange")
+
+
 def _hexes(r: dict) -> str:
-    return f"{r['n_cells']}{' Q2' if r['degree'] == 2 else ''}"
+    tag = {(1, "lagrange"): "", (2, "lagrange"): " Q2", (2, "serendipity"): " S2"}
+    return f"{r['n_cells']}{tag[_family(r)]}"
 
 
 def choose(table: dict, tolerance: float) -> tuple[dict, str]:
-    """(row, explanation) of the chosen candidate: per degree the coarsest within
-    ``tolerance``, of those the one cheaper per step (module docstring)."""
+    """(row, explanation) of the chosen candidate: per element the coarsest within
+    ``tolerance``, of those the one cheapest per step (module docstring)."""
     done = [r for r in table["rows"] if r["error"] is not None]
     if not done:
         raise CalibrationError("every candidate grid failed: " + "; ".join(
             f"{r['grid_cells']}: {r.get('message', '')}" for r in table["rows"]))
     coarsest = {}
     for r in done:
-        d = r["degree"]
+        d = _family(r)
         if r["error"] <= tolerance and (d not in coarsest
                                         or r["n_cells"] < coarsest[d]["n_cells"]):
             coarsest[d] = r
@@ -140,7 +158,8 @@ def choose(table: dict, tolerance: float) -> tuple[dict, str]:
                f"{100 * row['error']:.2f} %")
     errors = ", ".join(f"{_hexes(r)}: {100 * r['error']:.1f} %" for r in done)
     src = f"cached {table['cached']}" if table.get("cached") else "calibrated now"
-    return row, (f"grid.cells = {row['grid_cells']}, grid.degree = {row['degree']} "
-                 f"({row['n_cells']} hexes), {why}; errors by hexes {errors} ({src}, "
+    return row, (f"grid.cells = {row['grid_cells']}, grid.degree = {row['degree']}, "
+                 f"grid.element = {_family(row)[1]} ({row['n_cells']} hexes), {why}; "
+                 f"errors by hexes {errors} ({src}, "
                  f"reference {table['reference_cells']} cells of "
                  f"{1e3 * table['reference_cell_size_m']:g} mm, t_end {table['t_end_s']} s)")

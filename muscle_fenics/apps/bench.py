@@ -3,8 +3,8 @@
 One protocol for every model (also the verification suite's, benchmarks/verification.py): the
 shipped scene of the architecture, both tendon ends fixed, isometric, activation ramped
 0 → 0.5 in 0.1 s and held to 0.2 s. The sweep runs the embedded model over grid resolutions,
-schemes (``linearized`` / ``newton``), time steps, segments per fiber and trilinear or
-triquadratic hexes, and the fine
+schemes (``linearized`` / ``newton``), time steps, segments per fiber and trilinear,
+triquadratic or serendipity hexes, and the fine
 reference once; each case runs in its own process (so that its peak memory is its own), is
 repeated, and reports
 
@@ -264,6 +264,10 @@ def sweep(quick: bool) -> list[tuple[str, list[str]]]:
         cases += [(f"{c} cells, triquadratic, {s}", [f"grid.cells={c}", "grid.degree=2",
                                                      f"solver.scheme={s}"])
                   for c in (30, 80) for s in ("linearized", "newton")]
+        cases += [(f"{c} cells, serendipity, {s}", [f"grid.cells={c}", "grid.degree=2",
+                                                    "grid.element=serendipity",
+                                                    f"solver.scheme={s}"])
+                  for c in (18, 30, 80) for s in ("linearized", "newton")]
     return cases
 
 

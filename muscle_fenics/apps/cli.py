@@ -42,9 +42,9 @@ def _parser() -> argparse.ArgumentParser:
                           "causal chain of the scene's [activation.emg] (a live amplifier or a "
                           "replay tool)")
     run.add_argument("--tolerance", type=float, default=None,
-                     help="pick the cheapest grid (trilinear or triquadratic) whose tendon force "
-                          "time course is within this fraction of the reference's peak "
-                          "(calibrated once, cached)")
+                     help="pick the cheapest grid (trilinear, triquadratic or serendipity) "
+                          "whose tendon force time course is within this fraction of the "
+                          "reference's peak (calibrated once, cached)")
     run.add_argument("--calibrate-until", type=float, default=0.2, metavar="SECONDS",
                      help="the calibration window for --tolerance: t <= min(t_end, SECONDS); "
                           "0: the whole t_end (default 0.2)")
@@ -472,7 +472,8 @@ def _auto_resolution(args):
     if MPI.COMM_WORLD.rank == 0:
         print(f"auto-resolution: {why}", flush=True)
     return load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}",
-                                   f"grid.degree={row['degree']}"])
+                                   f"grid.degree={row['degree']}",
+                                   f"grid.element={row.get('element', 'lagrange')}"])
 
 
 def _live_feed(args, scene):

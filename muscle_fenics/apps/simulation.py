@@ -223,6 +223,8 @@ class Simulation:
             n_ranks=self.comm.size, scheme=p.solver.scheme.value, t_end_s=p.t_end,
             preconditioner=self.stepper.options.pc_type,
             displacement_degree=self.disc.V.ufl_element().degree(),
+            displacement_element=("serendipity" if self.disc.V.ufl_element().family() == "S"
+                                  else "lagrange"),
             volumetric=p.grid.volumetric.value,
             grid_spacing_m=[float(h) for h in s.spacing],
             surface_volume_m3=self.muscle.surface.volume,

@@ -39,6 +39,21 @@ class ModelKind(str, enum.Enum):
     REFERENCE = "reference"
 
 
+class HexElement(str, enum.Enum):
+    """The displacement element on the grid's hexes (``grid.element``).
+
+    ``lagrange``: the tensor-product Lagrange hex of ``grid.degree`` (8 nodes trilinear, 27
+    triquadratic). ``serendipity``: the 20-node quadratic hex (``degree = 2`` only; basix's
+    serendipity element, DOLFINx's "S"; Abaqus' C3D20): the complete quadratic polynomials
+    and the products x²y, x²z, … that make it quadratic along every edge, without the 6 face
+    and 1 centre nodes of the triquadratic hex, so half its dofs on a lattice (4 against 8
+    per hex) and 60 instead of 81 per hex. Its dofs are vertex values and edge moments
+    (basix's Legendre variant), not the values at the mid-side nodes."""
+
+    LAGRANGE = "lagrange"
+    SERENDIPITY = "serendipity"
+
+
 class Volumetric(str, enum.Enum):
     """How the volumetric term K/2 (J-1)² is integrated on the hexes.
 
@@ -143,6 +158,9 @@ class GridOptions:
         1, "displacement degree on the hexes: 1 (trilinear) | 2 (triquadratic: Ψ_dev at 3×3×3 "
         "points, Ψ_vol at 2×2×2; 3.5× the dofs of the same lattice, far more accurate per "
         "hex for pennate muscles)", one_of(1, 2))
+    element: HexElement = setting(
+        HexElement.LAGRANGE, "lagrange (tensor-product, 8 or 27 nodes) | serendipity (the "
+        "20-node quadratic hex, degree = 2: half the dofs of the triquadratic one)")
     quadrature_points: int = setting(
         2, "Gauss points per direction of the deviatoric energy: 2 | 3 (finer in cut hexes; "
         "triquadratic hexes always take 3)", one_of(2, 3))
@@ -163,7 +181,7 @@ class GridOptions:
         False, "bend the lattice's y or z node layers onto the aponeuroses (curved, tilted) so "
         "that each sheet is a node surface (muscle_fenics/discretise/fitting.py)")
     ghost_second_derivatives: bool = setting(
-        True, "on triquadratic hexes, penalise the jump of the second derivatives too "
+        True, "on quadratic hexes, penalise the jump of the second derivatives too "
         "(h² γ w_F |[∇∇u]|²; without it the mid-side nodes of sliver hexes are held by "
         "nothing)")
     ghost_band: float = setting(
@@ -185,6 +203,10 @@ class GridOptions:
                                f"shapes the hexes of a target count; cells = "
                                f"{list(self.cells)} fixes the lattice itself (set aspect = 1 "
                                "or give a target number of hexes)")
+        if self.element == HexElement.SERENDIPITY and self.degree != 2:
+            raise SettingError("element", self.element.value,
+                               f"the serendipity hex is quadratic: it needs degree = 2 "
+                               f"(degree = {self.degree})")
         if self.energy_sampling < 1.0 and self.degree != 1:
             raise SettingError("energy_sampling", self.energy_sampling,
                                "samples Ψ_dev at the trilinear hex's mean strain: it needs "

@@ -10,7 +10,11 @@ with M_base = 250 MB (Python, DOLFINx, the compiled forms), N the displacement d
 1 200 B on the embedded lattice and 420 B on the reference (the sparse LU factor grows as
 ≈ N^1.35 in 3D: measured exponents 1.32–1.36), m_seg = 9 kB per embedded segment or
 triangle (embedding weights, Jacobian maps), m_step = 150 B per step (the rows kept for
-forces.sto). The dofs: 3·1.1·(n^⅓ + 1)³ for a lattice of n hexes (a compact blob), 3·V/h³·57
+forces.sto). The dofs: 3·1.1·(n^⅓ + 1)³ for a lattice of n trilinear hexes (a compact blob;
+its vertices), 3·1.1·(2 n^⅓ + 1)³ triquadratic, 3·1.1·((n^⅓ + 1)³ + 3 n^⅓ (n^⅓ + 1)²)
+serendipity (vertices and edges; the shipped lattice, grid.cells = 18: 156 / 802 / 496
+estimated, 162 / 825 / 513 built; the LU's c was fitted on trilinear grids, whose rows are 3×
+sparser), 3·V/h³·57
 on a Q2 reference of cell size h (measured 50–57) and a quarter of that for P1.
 
 Time per step (order of magnitude, reported, never refused): 3 ms + 1 µs·N^1.5 + 1 µs per
@@ -24,7 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from muscle_fenics.core.options import ModelKind
+from muscle_fenics.core.options import HexElement, ModelKind
 
 BASE_BYTES = 250e6
 LU_COEFFICIENT = {ModelKind.EMBEDDED: 1200.0, ModelKind.REFERENCE: 420.0}
@@ -75,7 +79,12 @@ def estimate(plan, n_ranks: int = 1) -> Estimate:
         if not isinstance(cells, int):
             nx, ny, nz = cells
             cells = 0.6 * nx * ny * nz  # kept hexes of a lattice around a spindle
-        dofs = 3 * 1.1 * (cells ** (1 / 3) + 1) ** 3
+        m = cells ** (1 / 3)
+        nodes = (m + 1) ** 3  # the vertices of an m³ blob, and its edges or the Q2 nodes
+        if plan.grid.degree == 2:
+            nodes = ((m + 1) ** 3 + 3 * m * (m + 1) ** 2
+                     if plan.grid.element == HexElement.SERENDIPITY else (2 * m + 1) ** 3)
+        dofs = 3 * 1.1 * nodes
         size = ("grid.cells", plan.grid.cells)
     else:
         dofs, size = 0.0, ("model.kind", plan.model.value)

@@ -21,7 +21,13 @@ from dataclasses import dataclass
 import dolfinx
 import numpy as np
 
-from muscle_fenics.core.options import GridOptions, ModelKind, ReferenceMesh, ReferenceOptions
+from muscle_fenics.core.options import (
+    GridOptions,
+    HexElement,
+    ModelKind,
+    ReferenceMesh,
+    ReferenceOptions,
+)
 from muscle_fenics.discretise.fitting import fitted_node_shift, sheet_parts
 from muscle_fenics.discretise.grid import Grid, rasterise, rule_degree
 from muscle_fenics.laws.membrane import TriangleMesh, merge
@@ -147,7 +153,8 @@ def planar_sheets(sheet: TriangleMesh, size: float) -> tuple[tuple[int, float], 
 def _embedded(muscle: Muscle, options: GridOptions, comm) -> Discretisation:
     raster = raster_of(muscle, options)
     grid = Grid(comm, raster)
-    V = dolfinx.fem.VectorFunctionSpace(grid.mesh, ("Lagrange", options.degree))
+    family = "S" if options.element == HexElement.SERENDIPITY else "Lagrange"
+    V = dolfinx.fem.VectorFunctionSpace(grid.mesh, (family, options.degree))
     m_d, m_v = options.deviatoric_points, options.volumetric_points
     phi_v = grid.phi_cell if m_v == 1 else grid.phi[m_v]
     quadrature = MaterialQuadrature(grid.mesh, rule_degree(m_d), grid.phi[m_d],

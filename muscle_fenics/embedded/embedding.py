@@ -172,11 +172,17 @@ def shape_values(V, xi: np.ndarray) -> np.ndarray:
     import basix
 
     e = V.ufl_element()
-    family = {"Q": basix.ElementFamily.P, "Lagrange": basix.ElementFamily.P,
-              "P": basix.ElementFamily.P}[e.family()]
     cell = {"hexahedron": basix.CellType.hexahedron,
             "tetrahedron": basix.CellType.tetrahedron}[e.cell().cellname()]
-    element = basix.create_element(family, cell, e.degree(), basix.LagrangeVariant.gll_warped)
+    if e.family() == "S":  # the variants FFCx gives the serendipity element (basix.ufl_wrapper)
+        element = basix.create_element(basix.ElementFamily.serendipity, cell, e.degree(),
+                                       basix.LagrangeVariant.legendre,
+                                       basix.DPCVariant.legendre)
+    else:
+        family = {"Q": basix.ElementFamily.P, "Lagrange": basix.ElementFamily.P,
+                  "P": basix.ElementFamily.P}[e.family()]
+        element = basix.create_element(family, cell, e.degree(),
+                                       basix.LagrangeVariant.gll_warped)
     if len(xi) == 0:  # basix 0.5 aborts on an empty point set (a rank owning no points)
         return np.zeros((0, element.dim))
     return element.tabulate(0, np.ascontiguousarray(xi, dtype=np.float64))[0, :, :, 0]

@@ -130,31 +130,28 @@ class Boundary:
         self.insertion_displacement = np.asarray(supports.insertion_displacement, dtype=float)
         self.u_insertion = dolfinx.fem.Constant(mesh, np.zeros(3))  # fixed_ends, nodes
         self.bcs = []
+        self._moment_values = []  # (Function, Constant): Dirichlet values of moment dofs
         self.anchors = None
         self.ends = []
         if self.kind == BoundaryKind.FIXED_ENDS and holding == EndHolding.ANCHORS:
             self.anchors = self._anchors(surface, spacing, youngs_modulus, tolerance)
         elif self.kind == BoundaryKind.FIXED_ENDS:
-            for facets, value in ((facets_lo, np.zeros(3)), (facets_hi, self.u_insertion)):
-                dofs = dolfinx.fem.locate_dofs_topological(V, 2, facets)
-                self.bcs.append(dolfinx.fem.dirichletbc(value, dofs, V))
+            for facets, value in ((facets_lo, dolfinx.fem.Constant(mesh, np.zeros(3))),
+                                  (facets_hi, self.u_insertion)):
+                self.bcs.append(self._dirichlet(value, facets, None))
         else:
             for comp in range(3):
                 if comp == 0 or self.kind == BoundaryKind.CLAMPED:
                     for facets, value in ((facets_lo, zero), (facets_hi, self.ux_end)):
                         value = value if comp == 0 else zero
-                        dofs = dolfinx.fem.locate_dofs_topological(V.sub(comp), 2, facets)
-                        self.bcs.append(dolfinx.fem.dirichletbc(value, dofs, V.sub(comp)))
+                        self.bcs.append(self._dirichlet(value, facets, comp))
             if self.kind == BoundaryKind.ROLLER:
                 # the line x = y = 0 held in y, the line x = z = 0 held in z
                 for comp in (1, 2):
-                    Vc = V.sub(comp)
-                    dofs = dolfinx.fem.locate_dofs_geometrical(
-                        (Vc, Vc.collapse()[0]),
-                        lambda p, c=comp: np.isclose(p[0], lo[0], atol=tol)
-                        & np.isclose(p[c], lo[c], atol=tol),
-                    )[0]
-                    self.bcs.append(dolfinx.fem.dirichletbc(zero, dofs, Vc))
+                    edges = dolfinx.mesh.locate_entities(
+                        mesh, 1, lambda p, c=comp: np.isclose(p[0], lo[0], atol=tol)
+                        & np.isclose(p[c], lo[c], atol=tol))
+                    self.bcs.append(self._dirichlet(zero, edges, comp, 1))
         if self.anchors is None:
             self.ends = [self._end("origin", facets_lo, -1.0),
                          self._end("insertion", facets_hi, 1.0)]
@@ -168,6 +165,26 @@ class Boundary:
             self._load_norm = float(np.linalg.norm(comm.allreduce(
                 forces.sum(axis=0) if len(forces) else np.zeros(3))))
         self._area_form = self._area_loads(u)
+
+    def _dirichlet(self, value, entities, comp, dim=2):
+        """u (comp None) or u_comp = the Constant ``value`` on the dofs of the entities of
+        dimension ``dim`` (facets; edges: with their vertices' dofs). An element
+        without point evaluations (the serendipity hex: edge moments) takes it through a
+        Function whose dofs are the constant's (a constant's moments are the constant: basix's
+        Legendre variant), refreshed from ``value`` by :meth:`set_scale`."""
+        V = self.V if comp is None else self.V.sub(comp)
+        if self.V.element.interpolation_ident:
+            return dolfinx.fem.dirichletbc(value, dolfinx.fem.locate_dofs_topological(
+                V, dim, entities), V)
+        Vc = V.collapse()[0]
+        g = dolfinx.fem.Function(Vc)
+        self._moment_values.append((g, value))
+        dofs = dolfinx.fem.locate_dofs_topological((V, Vc), dim, entities)
+        return dolfinx.fem.dirichletbc(g, dofs, V)
+
+    def _refresh_moment_values(self) -> None:
+        for g, value in self._moment_values:
+            g.x.array.reshape(-1, g.function_space.dofmap.index_map_bs)[:] = value.value
 
     def _anchors(self, surface, spacing: float, youngs_modulus: float,
                  tolerance: float) -> Anchors:
@@ -282,6 +299,7 @@ class Boundary:
             self.u_insertion.value = d
             if self.anchors is not None:
                 self.anchors.move("insertion", d)
+        self._refresh_moment_values()
 
     def update(self, t: float) -> None:
         """Set the prescribed displacements and the load scale for time t."""

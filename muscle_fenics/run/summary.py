@@ -22,6 +22,8 @@ class GridSetup:
     t_end_s: float
     preconditioner: str
     displacement_degree: int
+    displacement_element: str
+    """``lagrange`` or ``serendipity`` (core/options.HexElement; the reference: lagrange)."""
     volumetric: str
     grid_spacing_m: list[float]
     surface_volume_m3: float
