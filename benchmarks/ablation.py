@@ -139,6 +139,10 @@ CASES = {
     "serendipity": Case("20-node serendipity hexes on the same lattice (grid.element = "
                         "'serendipity', degree 2: the triquadratic rules, half its dofs)",
                         (*BASE, "grid.degree=2", 'grid.element="serendipity"')),
+    "fit-serendipity": Case("fit-sheets with serendipity hexes (each sheet a node surface "
+                            "of the quadratic field)", (*BASE, "grid.fit_sheets=true",
+                                                        "grid.degree=2",
+                                                        'grid.element="serendipity"')),
     "align-serendipity": Case("align-sheets with serendipity hexes", (
         "grid.align_sheets=true", "grid.degree=2", 'grid.element="serendipity"'), (),
         ("bipennate",), True),
