@@ -31,6 +31,12 @@ def _points(surface, n, seed=0):
     return p[surface.inside(p)][:n]
 
 
+def _quadratic(x):
+    """A quadratic field (squares and cross terms) that P2 tetrahedra and both quadratic hexes
+    represent exactly."""
+    return np.stack([x[0] ** 2 + 3 * x[1] * x[2], x[1] - 2 * x[0] * x[2], x[2] ** 2 + x[0]])
+
+
 def test_shape_functions_partition_unity_and_derivatives():
     xi = np.random.default_rng(0).uniform(0, 1, (50, 3))
     N, dN = q1_shape(xi)
@@ -94,15 +100,11 @@ def test_J_reproduces_quadratic_fields_in_p2_tetrahedra(comm):
     rng = np.random.default_rng(4)
     p = rng.uniform([0, 0, 0], [0.03, 0.02, 0.01], (300, 3))
     u = dolfinx.fem.Function(V)
-
-    def field(x):
-        return np.stack([x[0] ** 2 + 3 * x[1] * x[2], x[1] - 2 * x[0] * x[2], x[2] ** 2 + x[0]])
-
-    u.interpolate(field)
+    u.interpolate(_quadratic)
     u.x.scatter_forward()
     emb = Embedding(V, p)
     assert emb.N.shape[1] == 10
-    assert np.max(np.abs(emb.positions(u.x.array) - field(p[emb.owned].T).T)) < 1e-14
+    assert np.max(np.abs(emb.positions(u.x.array) - _quadratic(p[emb.owned].T).T)) < 1e-14
     assert comm.allreduce(len(emb.owned)) == len(p)
     outside = np.array([[0.0301, 0.01, 0.005]])
     with pytest.raises(EmbeddingError, match="farther than 5e-05"):
@@ -120,15 +122,10 @@ def test_J_reproduces_quadratic_fields_in_quadratic_hexes(space, family, n_shape
     V1, surface = space
     V = dolfinx.fem.VectorFunctionSpace(V1.mesh, (family, 2))
     p = _points(surface, 400, seed=5)
-
-    def field(x):
-        return np.stack([x[0] ** 2 + 3 * x[1] * x[2], x[1] - 2 * x[0] * x[2],
-                         x[2] ** 2 + x[0] * x[1]])
-
     u = dolfinx.fem.Function(V)
-    u.interpolate(field)
+    u.interpolate(_quadratic)
     u.x.scatter_forward()
     emb = Embedding(V, p)
     assert emb.N.shape[1] == n_shape
-    assert np.max(np.abs(emb.positions(u.x.array) - field(p[emb.owned].T).T)) < 1e-14
+    assert np.max(np.abs(emb.positions(u.x.array) - _quadratic(p[emb.owned].T).T)) < 1e-14
     assert V.mesh.comm.allreduce(len(emb.owned)) == len(p)

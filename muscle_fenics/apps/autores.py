@@ -126,7 +126,7 @@ def calibrate(scene_path: Path, overrides: list[str], comm,
 
 
 def _family(r: dict) -> tuple[int, str]:
-    return r["degree"], r.get("element", "lagrange")
+    return r["degree"], r["element"]
 
 
 def _hexes(r: dict) -> str:

@@ -473,7 +473,7 @@ def _auto_resolution(args):
         print(f"auto-resolution: {why}", flush=True)
     return load_scene(args.scene, [*args.overrides, f"grid.cells={row['grid_cells']}",
                                    f"grid.degree={row['degree']}",
-                                   f"grid.element={row.get('element', 'lagrange')}"])
+                                   f"grid.element={row['element']}"])
 
 
 def _live_feed(args, scene):

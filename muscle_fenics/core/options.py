@@ -46,8 +46,9 @@ class HexElement(str, enum.Enum):
     triquadratic). ``serendipity``: the 20-node quadratic hex (``degree = 2`` only; basix's
     serendipity element, DOLFINx's "S"; Abaqus' C3D20): the complete quadratic polynomials
     and the products x²y, x²z, … that make it quadratic along every edge, without the 6 face
-    and 1 centre nodes of the triquadratic hex, so half its dofs on a lattice (4 against 8
-    per hex) and 60 instead of 81 per hex. Its dofs are vertex values and edge moments
+    and 1 centre nodes of the triquadratic hex: 4 instead of 8 nodes per hex of a large
+    lattice (0.58–0.62× the dofs on the shipped muscle's lattices) and 60 instead of 81 dofs
+    per hex. Its dofs are vertex values and edge moments
     (basix's Legendre variant), not the values at the mid-side nodes."""
 
     LAGRANGE = "lagrange"
@@ -160,7 +161,7 @@ class GridOptions:
         "hex for pennate muscles)", one_of(1, 2))
     element: HexElement = setting(
         HexElement.LAGRANGE, "lagrange (tensor-product, 8 or 27 nodes) | serendipity (the "
-        "20-node quadratic hex, degree = 2: half the dofs of the triquadratic one)")
+        "20-node quadratic hex, degree = 2: 0.6× the dofs of the triquadratic one)")
     quadrature_points: int = setting(
         2, "Gauss points per direction of the deviatoric energy: 2 | 3 (finer in cut hexes; "
         "triquadratic hexes always take 3)", one_of(2, 3))

@@ -169,20 +169,13 @@ def _locate_curved(mesh, candidates, points, n_owned: int, n_geo: int) -> np.nda
 def shape_values(V, xi: np.ndarray) -> np.ndarray:
     """Values (n, n_shape) of the scalar basis of V's element at reference points xi (n, 3),
     in V's cell-dof order (basix's, which DOLFINx uses)."""
-    import basix
+    import basix.ufl_wrapper
 
     e = V.ufl_element()
-    cell = {"hexahedron": basix.CellType.hexahedron,
-            "tetrahedron": basix.CellType.tetrahedron}[e.cell().cellname()]
-    if e.family() == "S":  # the variants FFCx gives the serendipity element (basix.ufl_wrapper)
-        element = basix.create_element(basix.ElementFamily.serendipity, cell, e.degree(),
-                                       basix.LagrangeVariant.legendre,
-                                       basix.DPCVariant.legendre)
-    else:
-        family = {"Q": basix.ElementFamily.P, "Lagrange": basix.ElementFamily.P,
-                  "P": basix.ElementFamily.P}[e.family()]
-        element = basix.create_element(family, cell, e.degree(),
-                                       basix.LagrangeVariant.gll_warped)
+    scalar = e.sub_elements()[0] if e.num_sub_elements() else e
+    # the basix element FFCx compiles for V (its family's variants: gll_warped Lagrange,
+    # Legendre serendipity), so that J uses V's own basis
+    element = basix.ufl_wrapper.convert_ufl_element(scalar).element
     if len(xi) == 0:  # basix 0.5 aborts on an empty point set (a rank owning no points)
         return np.zeros((0, element.dim))
     return element.tabulate(0, np.ascontiguousarray(xi, dtype=np.float64))[0, :, :, 0]
