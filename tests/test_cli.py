@@ -135,11 +135,13 @@ def test_wire_model_cli(tmp_path):
                    "activation.constant=0.6", "wire.tendon=rigid")
     assert summary["models"] == ["wire"]
     cos = np.cos(np.radians(summary["rest_pennation_deg"]))
-    assert summary["peak_tendon_force_N"] == pytest.approx(0.6 * 1000.0 * cos)
+    F0 = summary["F0_N"]
+    assert F0 == pytest.approx(25e4 * summary["pcsa_m2"])  # the shipped 25 N/cm² over the PCSA
+    assert summary["peak_tendon_force_N"] == pytest.approx(0.6 * F0 * cos)
     assert 0.8 < cos < 0.95  # the bipennate template's fibers at ≈ 26° to the line of action
     elastic = _run("bipennate.toml", tmp_path / "elastic", "model.kind=wire",
                    "activation.constant=0.6")
-    assert elastic["max_abs_residual_N"] < 1e-8 * 1000.0
+    assert elastic["max_abs_residual_N"] < 1e-8 * F0
     assert (tmp_path / "elastic" / "wire.csv").is_file()
 
 

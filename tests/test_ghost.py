@@ -116,7 +116,8 @@ def test_fine_grid_newton_does_not_crawl():
     # 13 iterations (no cut-back)
     base = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.02",
             "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "grid.cells=80",
-            "tendon_springs.youngs_modulus=200e3", "tendon_springs.strain_at_max_force=0"]
+            "tendon_springs.youngs_modulus=200e3", "tendon_springs.strain_at_max_force=0",
+            "fibers.specific_tension=0"]  # and the paper's fiber density (F0 = 820 N)
     its = {}
     for gp in (0.3, 0.0):
         sim = build(load_scene(SCENES / "pennate.toml", [*base, f"grid.ghost_penalty={gp}"]))

@@ -197,8 +197,12 @@ def test_the_mixed_form_converges_to_the_displacement_forms_solution_in_fewer_it
     # they lose ellipticity past ≈ 2–3 % compression, which this sudden activation reaches in
     # parts of the tendons, and there the two Newton paths ended 1.3 % apart (docs/findings.md
     # "The references' tendon springs")
+    # F0 = 1000 N (the paper's bipennate muscle, where the 27 against 43 were measured): with
+    # the shipped 378 N the displacement form cuts its first step back, and the two runs then
+    # integrate different time steps
     sets = ["model.kind=reference", "reference.mesh=ogrid", "reference.cell_size=0.012",
-            "solver.t_end=0.02", "activation.constant=0.3"]
+            "solver.t_end=0.02", "activation.constant=0.3", "fibers.specific_tension=0",
+            "fibers.max_isometric_force=1000"]
     steps = {}
     for pressure in ("mixed", "displacement"):
         f, summary, sim = _forces("bipennate.toml", [*sets, f"solver.pressure={pressure}"],

@@ -165,7 +165,9 @@ def test_linearized_fallbacks_complete_a_fine_bipennate_grid():
     0.5 % (the linearized scheme's time discretisation)."""
     from muscle_fenics.apps.bench import run_protocol
 
-    grid = ["grid.cells=150", "solver.t_end=0.13"]
+    # with the paper's fiber density (F0 = 1000 N): at the shipped 378 N (25 N/cm²) the ramp
+    # needs no fallback on this grid (measured: one iteration on each of its 26 steps)
+    grid = ["grid.cells=150", "solver.t_end=0.13", "fibers.specific_tension=0"]
     lin = run_protocol("bipennate", [*grid, "solver.scheme=linearized"])
     new = run_protocol("bipennate", [*grid, "solver.scheme=newton"])
     assert lin["status"] == new["status"] == "ok", lin["message"]

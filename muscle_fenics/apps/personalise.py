@@ -178,7 +178,7 @@ def _write(scene: Scene, out: Path, result: RegistrationResult, moved: dict, pla
     m = plan.muscle
     if m.fibers is not None:
         data["fibers"].update(file=files["fibers"], n_fibers=m.fibers.n_fibers,
-                              max_isometric_force=m.fibers.F0)
+                              max_isometric_force=m.fibers.F0, specific_tension=0.0)
     if m.springs is not None:
         data["tendon_springs"].update(file=files["springs"], strain_at_max_force=0.0,
                                       cross_section=m.springs.cross_section * area_scale)

@@ -147,6 +147,7 @@ class Simulation:
                           else "the run can be continued with --resume"))
         events = mp.event_times(comm)
         st = self.stepper
+        n_segments = len(self.fibers.fibers.segments) if self.fibers else 0
         stats = SolverStats(
             petsc_events_s={k: v - events_before[k] for k, v in events.items()},
             preconditioner_rebuilds=st.solver.total_rebuilds,
@@ -162,7 +163,7 @@ class Simulation:
             steps_per_s=done / wall if wall > 0 else 0.0,
             newton_iterations=st.total_newton, ksp_iterations=st.total_ksp,
             final_tendon_force_N=log.final, peak_tendon_force_N=log.peak,
-            parts=(self._setup(), _fiber_summary(self.muscle.fibers, self.fibers), stats),
+            parts=(self._setup(), FiberSummary.of(self.muscle.fibers, n_segments), stats),
             pacing=None if pacer is None else pacer.report(
                 float(times[min(log.rows, n_target)]), p.dt,
                 log.rows / wall if wall > 0 else 0.0),
@@ -230,17 +231,6 @@ class Simulation:
             surface_volume_m3=self.muscle.surface.volume,
             material_volume_m3=s.material_volume, setup_s=self.setup_s,
             warnings=self.warnings)
-
-
-def _fiber_summary(model: FiberModel | None, fibers: Fibers | None) -> FiberSummary:
-    if model is None:
-        return FiberSummary()
-    return FiberSummary(n_fibers=model.n_fibers,
-                        n_segments=len(fibers.fibers.segments) if fibers else 0, F0_N=model.F0,
-                        insertion_area_m2=model.insertion_area,
-                        architecture=model.architecture.value,
-                        reference_insertion_area_m2=model.reference_area, pcsa_m2=model.pcsa,
-                        F0_per_pcsa_Pa=model.stress_at_F0)
 
 
 def build(scene: Scene, comm=None, plan: Plan | None = None) -> Simulation:

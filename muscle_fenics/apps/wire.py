@@ -62,9 +62,7 @@ def run_wire(plan: Plan, out: Path, comm) -> dict:
         steps_per_s=n / wall if wall > 0 else 0.0, newton_iterations=0, ksp_iterations=0,
         final_tendon_force_N=float(forces[-1]),
         peak_tendon_force_N=float(np.max(np.abs(forces))),
-        parts=(FiberSummary(n_fibers=fm.n_fibers, n_segments=1, F0_N=fm.F0,
-                            insertion_area_m2=fm.insertion_area,
-                            architecture=fm.architecture.value),
+        parts=(FiberSummary.of(fm, 1),
                WireSummary(
                    path_length_m=unit.path_length, optimal_fiber_length_m=unit.optimal_length,
                    rest_pennation_deg=float(np.degrees(unit.rest_pennation)),

@@ -46,6 +46,18 @@ class FiberSummary:
     pcsa_m2: float = 0.0
     F0_per_pcsa_Pa: float = 0.0
 
+    @classmethod
+    def of(cls, model, n_segments: int) -> FiberSummary:
+        """From a fiber model (muscle_fenics/model/muscle.py's FiberModel; None: no fibers)
+        and the number of segments that carry it."""
+        if model is None:
+            return cls()
+        return cls(n_fibers=model.n_fibers, n_segments=n_segments, F0_N=model.F0,
+                   insertion_area_m2=model.insertion_area,
+                   architecture=model.architecture.value,
+                   reference_insertion_area_m2=model.reference_area, pcsa_m2=model.pcsa,
+                   F0_per_pcsa_Pa=model.stress_at_F0)
+
 
 @dataclass(frozen=True, slots=True)
 class SolverStats:
