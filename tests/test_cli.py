@@ -196,8 +196,8 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
                and r["n_cells"] < row["n_cells"]]
     assert row["error"] <= tol and all(r["error"] > tol for r in coarser)
     assert all(r["peak_error"] <= r["error"] + 1e-12 for r in table["rows"] if r["error"])
-    assert [(r["degree"], r["element"]) for r in table["rows"] if r["error"] is not None] \
-        == [(1, "lagrange")] * 4 + [(2, "lagrange"), (2, "serendipity")]
+    assert {(r["degree"], r["element"]) for r in table["rows"]} \
+        <= {(1, "lagrange"), (2, "lagrange"), (2, "serendipity")}
     assert table["t_end_s"] == 0.02
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["n_cells"] == row["n_cells"]
@@ -228,8 +228,8 @@ def test_auto_resolution_takes_the_cheapest_of_the_elements_coarsest_grids():
              "t_end_s": 0.2, "rows": [
                  row(20, 1, 0.08, 5.0), row(170, 1, 0.029, 60.0), row(650, 1, 0.02, 400.0),
                  row(20, 2, 0.02, 230.0), row(40, 2, 0.01, 900.0),
-                 {"grid_cells": 80, "degree": 2, "n_cells": None, "peak_N": None,
-                  "error": None, "message": "failed"}]}
+                 {"grid_cells": 80, "degree": 2, "element": "lagrange", "n_cells": None,
+                  "peak_N": None, "error": None, "message": "failed"}]}
     assert choose(table, 0.03)[0]["n_cells"] == 170  # Q1 170 hexes: 60 ms, Q2 20: 230 ms
     chosen, why = choose(table, 0.025)
     assert (chosen["n_cells"], chosen["degree"]) == (20, 2) and "grid.degree = 2" in why
@@ -242,6 +242,53 @@ def test_auto_resolution_takes_the_cheapest_of_the_elements_coarsest_grids():
     chosen, why = choose(table, 0.025)
     assert (chosen["n_cells"], chosen["element"]) == (46, "serendipity")
     assert "grid.element = serendipity" in why and "46 S2: 2.2 %" in why
+
+
+def test_the_calibration_climb_chooses_what_the_full_table_chooses():
+    """climb runs the candidates cheapest first and stops where no candidate left could be
+    chosen: on random tables (errors in any order, costs growing up each element's ladder)
+    choose gives the full table's grid from the climbed rows, with fewer runs when a grid
+    qualifies; rows already known are not measured again."""
+    from muscle_fenics.apps.autores import choose, ladder
+
+    rng = np.random.default_rng(7)
+    families = {(1, "lagrange"): 1.0, (2, "lagrange"): 8.0, (2, "serendipity"): 4.0}
+    runs_saved = 0
+    for _ in range(300):
+        truth = {}
+        for f, unit in families.items():
+            cells = [c for d, e, c in ladder() if (d, e) == f]
+            ms = np.cumsum(rng.uniform(0.2, 3.0, len(cells))) * unit
+            for rank, (c, t) in enumerate(zip(cells, ms, strict=True)):
+                failed = rng.random() < 0.05
+                truth[(*f, c)] = {"grid_cells": c, "degree": f[0], "element": f[1],
+                                  "n_cells": None if failed else 10 * (rank + 1),
+                                  "peak_N": 1.0, "ms_per_step": float(t),
+                                  "error": None if failed else float(rng.uniform(0, 0.1))}
+        tol = float(rng.uniform(0.005, 0.08))
+        full = {"reference_peak_N": 1.0, "reference_cells": 1, "reference_cell_size_m": 0.006,
+                "t_end_s": 0.2, "rows": list(truth.values())}
+        rows, measured = _climbed([], truth, tol)
+        assert len(set(measured)) == len(measured)  # each candidate at most once
+        assert choose({**full, "rows": rows}, tol)[0] is choose(full, tol)[0]
+        runs_saved += len(truth) - len(measured)
+        assert _climbed(rows, truth, tol)[1] == []  # the cache answers the same tolerance
+    assert runs_saved > 300
+
+
+def _climbed(rows, truth, tol):
+    """climb over the rows ``truth`` holds: (the rows, the keys it measured)."""
+    from muscle_fenics.apps.autores import climb
+
+    measured = []
+
+    def measure(*key):
+        measured.append(key)
+        rows.append(truth[key])
+        return truth[key]
+
+    climb(rows, measure, tol)
+    return rows, measured
 
 
 @pytest.mark.skip_in_parallel

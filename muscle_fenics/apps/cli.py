@@ -465,7 +465,8 @@ def _auto_resolution(args):
     if not args.calibrate_until >= 0:
         raise _Refused(f"--calibrate-until = {args.calibrate_until}: must be >= 0 s")
     try:
-        table = calibrate(args.scene, args.overrides, MPI.COMM_WORLD, args.calibrate_until)
+        table = calibrate(args.scene, args.overrides, MPI.COMM_WORLD, args.calibrate_until,
+                          args.tolerance)
         row, why = choose(table, args.tolerance)
     except CalibrationError as exc:
         raise _Refused(f"{args.scene}: --tolerance {args.tolerance}: {exc}") from None
