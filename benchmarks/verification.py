@@ -3,7 +3,7 @@ references, for the three shipped architectures.
 
     python benchmarks/verification.py --out docs [--arch parallel pennate bipennate]
                                       [--report] [--quick] [--ogrid-sizes H ...]
-                                      [--tet-sizes H ...]
+                                      [--tet-sizes H ...] [--jobs N]
 
 Protocol (every model, muscle_fenics/apps/bench.py): the shipped scene, both tendon ends fixed,
 isometric, activation ramped 0 → 0.5 in 0.1 s and held to 0.2 s, ``newton``, Δt = 5 ms (40
@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -48,38 +50,50 @@ def _cases(quick: bool, ogrid=OGRID_SIZES, tets=TET_SIZES):
     return ([("ogrid", h) for h in ogrid] + [("tetrahedra", h) for h in tets], GRIDS, [])
 
 
-def run(out: Path, arch: str, quick: bool, rerun: bool, only: str | None = None,
-        ogrid=OGRID_SIZES, tets=TET_SIZES) -> dict:
-    path = out / f"verification_{arch}.json"
-    stored = json.loads(path.read_text()) if path.exists() and not rerun else {}
-    runs = stored.get("runs", {})
+def run(out: Path, archs, quick: bool, rerun: bool, only: str | None = None,
+        ogrid=OGRID_SIZES, tets=TET_SIZES, jobs: int = 1) -> dict:
+    """Run the cases of ``archs`` not stored yet, ``jobs`` processes at a time (the longest
+    first), each stored as soon as it is done; returns {arch: runs}."""
     refs, grids, end = _cases(quick, ogrid, tets)
-    if only == "embedded":
-        refs = [(m, h) for m, h in refs if f"reference {m} {1e3 * h:g} mm" in runs]
-    if only == "references":
-        grids = ()
-    for mesh, h in refs:
-        key = f"reference {mesh} {1e3 * h:g} mm"
-        if key not in runs:
-            r = _case_in_subprocess(arch, ["model.kind=reference", f"reference.mesh={mesh}",
-                                           f"reference.cell_size={h}", *end])
-            r.update(kind="reference", mesh=mesh, cell_size_m=h, probes_pullback=True)
-            runs[key] = r
-            _save(path, runs)
-        r = runs[key]
-        print(f"{arch} {key}: {r['n_cells']} cells, {r['n_dofs']} dofs, peak "
-              f"{r['peak_N']:.3f} N, {r['ms_per_step']:.0f} ms/step", flush=True)
-    for cells in grids:
-        key = f"embedded {cells}"
-        if key not in runs:
-            r = _case_in_subprocess(arch, [f"grid.cells={cells}", *end])
-            r.update(kind="embedded", grid_cells=cells)
-            runs[key] = r
-            _save(path, runs)
-        r = runs[key]
-        print(f"{arch} {key}: {r['n_cells']} hexes, peak {r['peak_N']:.3f} N, "
-              f"{r['ms_per_step']:.1f} ms/step", flush=True)
-    return runs
+    paths = {a: out / f"verification_{a}.json" for a in archs}
+    results = {a: json.loads(paths[a].read_text()).get("runs", {})
+               if paths[a].exists() and not rerun else {} for a in archs}
+    todo = []
+    for arch, runs in results.items():
+        mine = refs
+        if only == "embedded":
+            mine = [(m, h) for m, h in refs if f"reference {m} {1e3 * h:g} mm" in runs]
+        for mesh, h in mine:
+            todo.append((arch, f"reference {mesh} {1e3 * h:g} mm",
+                         ["model.kind=reference", f"reference.mesh={mesh}",
+                          f"reference.cell_size={h}", *end],
+                         {"kind": "reference", "mesh": mesh, "cell_size_m": h,
+                          "probes_pullback": True}))
+        for cells in () if only == "references" else grids:
+            todo.append((arch, f"embedded {cells}", [f"grid.cells={cells}", *end],
+                         {"kind": "embedded", "grid_cells": cells}))
+    todo = [t for t in todo if t[1] not in results[t[0]]]
+    # the finest references first: they take the longest
+    todo.sort(key=lambda t: (t[3]["kind"] != "reference", t[3].get("cell_size_m", 0.0)))
+    lock = threading.Lock()
+
+    def one(item):
+        arch, key, overrides, tags = item
+        r = _case_in_subprocess(arch, overrides)
+        r.update(tags)
+        with lock:
+            results[arch][key] = r
+            _save(paths[arch], results[arch])
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        list(pool.map(one, todo))
+    for arch, runs in results.items():
+        for key, r in sorted(runs.items(), key=lambda kv: _sort_key(kv[1])):
+            size = (f"{r['n_cells']} cells, {r['n_dofs']} dofs" if r["kind"] == "reference"
+                    else f"{r['n_cells']} hexes")
+            print(f"{arch} {key}: {size}, peak {r['peak_N']:.3f} N, "
+                  f"{r['ms_per_step']:.1f} ms/step", flush=True)
+    return results
 
 
 def _save(path: Path, runs: dict) -> None:
@@ -157,6 +171,9 @@ def main():
     parser.add_argument("--arch", nargs="+", default=["parallel", "pennate", "bipennate"])
     parser.add_argument("--report", action="store_true", help="only rewrite the markdown")
     parser.add_argument("--rerun", action="store_true")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="cases run at a time, each in its own process (2: the suite in "
+                        "27 min on the 2-core machine, O-grids and embedded grids)")
     parser.add_argument("--only", choices=["references", "embedded"], default=None)
     parser.add_argument("--quick", action="store_true",
                         help="smoke run: coarse references, one grid, 4 steps")
@@ -167,9 +184,8 @@ def main():
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.report:
-        for arch in args.arch:
-            run(args.out, arch, args.quick, args.rerun, args.only, tuple(args.ogrid_sizes),
-                tuple(args.tet_sizes))
+        run(args.out, args.arch, args.quick, args.rerun, args.only, tuple(args.ogrid_sizes),
+            tuple(args.tet_sizes), args.jobs)
     results = {a: json.loads((args.out / f"verification_{a}.json").read_text())["runs"]
                for a in ("parallel", "pennate", "bipennate")
                if (args.out / f"verification_{a}.json").exists()}

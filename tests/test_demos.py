@@ -36,7 +36,7 @@ def test_fig3_demo_quick(tmp_path):
 @pytest.mark.skip_in_parallel
 def test_verification_suite_quick(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "verification.py"),
-                           "--quick", "--arch", "parallel", "--out", str(tmp_path)],
+                           "--quick", "--arch", "parallel", "--jobs", "2", "--out", str(tmp_path)],
                           capture_output=True, text=True, env=cli_env())
     assert proc.returncode == 0, proc.stderr[-2000:]
     runs = json.loads((tmp_path / "verification_parallel.json").read_text())["runs"]
