@@ -25,14 +25,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.apps.bench import _case_in_subprocess, compare
+from muscle_fenics.apps.bench import cases_in_pool, compare
 
 REFERENCE = ["model.kind=reference", "reference.cell_size=0.0045"]
 """The truth of every case: the O-grid at 4.5 mm (Q2, conforming to sheets and junctions; its
@@ -179,7 +177,6 @@ def _row(r: dict) -> dict:
 def run(out: Path, archs, cases, cells, n_offsets: int, jobs: int, rerun: bool) -> dict:
     path = out / "ablation.json"
     table = json.loads(path.read_text()) if path.exists() and not rerun else {}
-    lock = threading.Lock()
     todo = []
     for arch in archs:
         for name in cases:
@@ -196,21 +193,19 @@ def run(out: Path, archs, cases, cells, n_offsets: int, jobs: int, rerun: bool) 
                         todo.append((key, arch, [*case.overrides, f"grid.cells={c}",
                                                  f"grid.offset={list(off)}"]))
 
-    def one(item):
-        key, arch, overrides = item
-        try:
-            row = _row(_case_in_subprocess(arch, overrides))
-        except RuntimeError as exc:  # a crash (not a step failure) is recorded, not fatal
-            row = {"status": "crashed", "message": str(exc)[-300:]}
-        with lock:
-            table[key] = row
-            path.write_text(json.dumps(table))
+    def store(item, result):
+        key = item[0]
+        if isinstance(result, RuntimeError):  # a crash (not a step failure) is recorded
+            row = {"status": "crashed", "message": str(result)[-300:]}
+        else:
+            row = _row(result)
+        table[key] = row
+        path.write_text(json.dumps(table))
         print(f"{key}: {row['status']} " + (f"{row['peak_N']:.2f} N, {row['n_cells']} hexes"
               if row["status"] == "ok" else row["message"][:120]), flush=True)
 
     todo.sort(key=lambda t: "reference" not in t[0])  # the references first: the longest
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        list(pool.map(one, todo))
+    cases_in_pool(todo, lambda item: item[1:], store, jobs)
     # the report covers every case and grid the table holds, not only those of this call
     write_markdown(table, out, ARCHS, list(CASES), stored_cells(table), n_offsets)
     return table

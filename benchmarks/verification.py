@@ -28,13 +28,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.apps.bench import _case_in_subprocess, compare
+from muscle_fenics.apps.bench import cases_in_pool, compare
 
 OGRID_SIZES = (0.0145, 0.006, 0.0045)
 TET_SIZES = (0.006, 0.0045)
@@ -75,18 +73,15 @@ def run(out: Path, archs, quick: bool, rerun: bool, only: str | None = None,
     todo = [t for t in todo if t[1] not in results[t[0]]]
     # the finest references first: they take the longest
     todo.sort(key=lambda t: (t[3]["kind"] != "reference", t[3].get("cell_size_m", 0.0)))
-    lock = threading.Lock()
-
-    def one(item):
-        arch, key, overrides, tags = item
-        r = _case_in_subprocess(arch, overrides)
+    def store(item, r):
+        arch, key, _, tags = item
+        if isinstance(r, RuntimeError):
+            raise r
         r.update(tags)
-        with lock:
-            results[arch][key] = r
-            _save(paths[arch], results[arch])
+        results[arch][key] = r
+        _save(paths[arch], results[arch])
 
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        list(pool.map(one, todo))
+    cases_in_pool(todo, lambda item: (item[0], item[2]), store, jobs)
     for arch, runs in results.items():
         for key, r in sorted(runs.items(), key=lambda kv: _sort_key(kv[1])):
             size = (f"{r['n_cells']} cells, {r['n_dofs']} dofs" if r["kind"] == "reference"

@@ -196,8 +196,10 @@ def test_auto_resolution_picks_the_coarsest_grid_within_tolerance(tmp_path, monk
                and r["n_cells"] < row["n_cells"]]
     assert row["error"] <= tol and all(r["error"] > tol for r in coarser)
     assert all(r["peak_error"] <= r["error"] + 1e-12 for r in table["rows"] if r["error"])
-    assert {(r["degree"], r["element"]) for r in table["rows"]} \
-        <= {(1, "lagrange"), (2, "lagrange"), (2, "serendipity")}
+    for family, cells in autores.ladders().items():  # each element climbed from its coarsest
+        ran = [r for r in table["rows"] if (r["degree"], r["element"]) == family]
+        assert [r["grid_cells"] for r in ran] == list(cells[:len(ran)])
+        assert all(r["error"] > tol for r in ran[:-1])  # and stopped at its first within tol
     assert table["t_end_s"] == 0.02
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["n_cells"] == row["n_cells"]

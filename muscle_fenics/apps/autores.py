@@ -35,6 +35,8 @@ import json
 import os
 from pathlib import Path
 
+from muscle_fenics.core.options import HexElement
+
 CANDIDATES = (1, 18, 40, 80, 150, 300, 608)
 """``grid.cells`` tried with trilinear hexes (1 to 640 hexes on the typical muscle)."""
 TRIQUADRATIC = (18, 30, 36, 55, 85, 80)
@@ -49,11 +51,16 @@ about half their cost per step, docs/findings.md)."""
 CALIBRATION_END = 0.2
 
 
+def ladders() -> dict[tuple[int, str], tuple[int, ...]]:
+    """(degree, element) → the ``grid.cells`` of its candidates, coarsest first."""
+    lagrange, serendipity = HexElement.LAGRANGE.value, HexElement.SERENDIPITY.value
+    return {(1, lagrange): CANDIDATES, (2, lagrange): TRIQUADRATIC,
+            (2, serendipity): SERENDIPITY}
+
+
 def ladder() -> list[tuple[int, str, int]]:
-    """(degree, element, grid.cells) of every candidate, in calibration order."""
-    return [*((1, "lagrange", c) for c in CANDIDATES),
-            *((2, "lagrange", c) for c in TRIQUADRATIC),
-            *((2, "serendipity", c) for c in SERENDIPITY)]
+    """(degree, element, grid.cells) of every candidate."""
+    return [(*family, c) for family, cells in ladders().items() for c in cells]
 
 
 class CalibrationError(RuntimeError):
@@ -116,7 +123,7 @@ def calibrate(scene_path: Path, overrides: list[str], comm, until: float = CALIB
                  "rows": []}
     table.pop("cached", None)
     peak_ref = table["reference_peak_N"]
-    n_cached = len(table["rows"])
+    ran = []
     def measure(degree, element, cells):
         grid = {"grid_cells": cells, "degree": degree, "element": element}
         try:
@@ -138,12 +145,13 @@ def calibrate(scene_path: Path, overrides: list[str], comm, until: float = CALIB
 
     def measured(degree, element, cells):
         row = measure(degree, element, cells)
+        ran.append(row)
         table["rows"].append(row)
         save()  # a calibration cut short keeps the grids it ran
         return row
 
     climb(table["rows"], measured, tolerance)
-    table["cached"] = str(path) if ran_before and len(table["rows"]) == n_cached else None
+    table["cached"] = str(path) if ran_before and not ran else None
     return table
 
 
@@ -159,20 +167,18 @@ def climb(rows: list[dict], measure, tolerance: float) -> None:
     already in ``rows`` are not measured again; with no grid within the tolerance every
     candidate is run."""
     known = {_key(r): r for r in rows}
-    ladders: dict[tuple[int, str], list[int]] = {}
-    for degree, element, cells in ladder():
-        ladders.setdefault((degree, element), []).append(cells)
-    at = dict.fromkeys(ladders, 0)
-    cost = dict.fromkeys(ladders, 0.0)
+    steps = ladders()
+    at = dict.fromkeys(steps, 0)
+    cost = dict.fromkeys(steps, 0.0)
     closed: set[tuple[int, str]] = set()
     best = None
     while True:
-        open_ = [f for f in ladders if f not in closed and at[f] < len(ladders[f])
+        open_ = [f for f in steps if f not in closed and at[f] < len(steps[f])
                  and (best is None or cost[f] < best["ms_per_step"])]
         if not open_:
             return
-        family = min(open_, key=lambda f: cost[f])  # ties: the ladder's order
-        key = (*family, ladders[family][at[family]])
+        family = min(open_, key=lambda f: cost[f])  # ties: the ladders' order
+        key = (*family, steps[family][at[family]])
         at[family] += 1
         row = known.get(key) or measure(*key)
         if row["error"] is None:

@@ -30,7 +30,9 @@ import json
 import resource
 import subprocess
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -243,6 +245,25 @@ def _case_in_subprocess(arch: str, overrides: list[str]) -> dict:
     if proc.returncode != 0:
         raise RuntimeError(f"bench case {arch} {overrides} failed: {proc.stderr[-1500:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def cases_in_pool(items, case_of, store, jobs: int) -> None:
+    """Run ``_case_in_subprocess(*case_of(item))`` for every item, ``jobs`` processes at a
+    time, and ``store(item, result)`` as each finishes (one at a time: the benchmarks write
+    their tables there, so that a long campaign cut short keeps what it ran); a case that
+    crashes is stored as its RuntimeError."""
+    lock = threading.Lock()
+
+    def one(item):
+        try:
+            result = _case_in_subprocess(*case_of(item))
+        except RuntimeError as exc:
+            result = exc
+        with lock:
+            store(item, result)
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        list(pool.map(one, items))
 
 
 def sweep(quick: bool) -> list[tuple[str, list[str]]]:

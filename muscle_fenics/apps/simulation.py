@@ -29,7 +29,13 @@ from muscle_fenics.config.describe import plan as describe_plan
 from muscle_fenics.config.scene import Scene, SceneError
 from muscle_fenics.core import petsc as mp
 from muscle_fenics.core.files import OutputError, collectively
-from muscle_fenics.core.options import ModelKind, PressureUpdate, ReferenceSprings, Scheme
+from muscle_fenics.core.options import (
+    HexElement,
+    ModelKind,
+    PressureUpdate,
+    ReferenceSprings,
+    Scheme,
+)
 from muscle_fenics.discretise.discretisation import Discretisation, DiscretisationError, discretise
 from muscle_fenics.embedded import ghost
 from muscle_fenics.embedded.aponeurosis import Membrane, SheetEmbeddingError
@@ -224,8 +230,8 @@ class Simulation:
             n_ranks=self.comm.size, scheme=p.solver.scheme.value, t_end_s=p.t_end,
             preconditioner=self.stepper.options.pc_type,
             displacement_degree=self.disc.V.ufl_element().degree(),
-            displacement_element=("serendipity" if self.disc.V.ufl_element().family() == "S"
-                                  else "lagrange"),
+            displacement_element=(HexElement.SERENDIPITY if self.disc.V.ufl_element().family()
+                                  == "S" else HexElement.LAGRANGE).value,
             volumetric=p.grid.volumetric.value,
             grid_spacing_m=[float(h) for h in s.spacing],
             surface_volume_m3=self.muscle.surface.volume,
