@@ -160,9 +160,10 @@ def test_predictor_is_the_parabola_through_the_last_three_states():
 @pytest.mark.skip_in_parallel  # a scheme's trajectory; 2 ranks = serial is tested apart
 def test_linearized_fallbacks_complete_a_fine_bipennate_grid():
     """The verification protocol on the bipennate 168-hex grid, `linearized`: its ramp needs
-    Newton fallbacks, which from `newton`'s extrapolating predictor diverged at t = 0.115 s;
-    from u_n the run completes, and its peak force is `newton`'s on the same grid within
-    0.5 % (the linearized scheme's time discretisation)."""
+    Newton fallbacks (from `newton`'s extrapolating predictor, then from u_n where that fails:
+    from the predictor alone they once diverged at t = 0.115 s); the run completes, and its
+    peak force is `newton`'s on the same grid within 0.5 % (the linearized scheme's time
+    discretisation)."""
     from muscle_fenics.apps.bench import run_protocol
 
     # with the paper's fiber density (F0 = 1000 N): at the shipped 378 N (25 N/cm²) the ramp

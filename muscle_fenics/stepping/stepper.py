@@ -22,10 +22,15 @@ leaves a residual more than ``max_residual_growth`` (3) times the one it started
 1000 × ``newton_atol``, whichever is larger): the one Newton step has then left the region
 where the linearisation holds (with K/μ ≈ 1e4 a sound step may still raise the residual norm
 by up to ≈2×, measured on the demo); with ``newton_fallback`` the rejected step is then solved
-by Newton with the models' exact laws, from u_n as the step itself: ``newton``'s extrapolating
-predictor carries the linearized scheme's velocities, and from it the fallback diverged on the
-bipennate 168-hex and the pennate 656-hex grids (verification protocol; from u_n both
-complete, peaks within 0.2 % of ``newton``'s; docs/findings.md). A failed step is retried
+by Newton with the models' exact laws, first from ``newton``'s predictor and, if that
+fails, from u_n as the step itself. From the predictor the fallback needs fewer iterations
+than from u_n (fibers at rest rate, the volumetric term's linearisation defect), e.g.
+through the relaxation after an EMG burst: the shipped pennate scene on 70–81 serendipity
+hexes took 427 instead of 1 587 Newton iterations and no Δt cut-back
+instead of 40 (4.3× the step rate); but the predictor carries the linearized scheme's
+velocities, and from it alone the fallback failed on some steps of the paper-density pennate
+656-hex grid (17 cut-backs), where the retry from u_n completes every step
+(docs/findings.md "The linearized scheme's fallback"). A failed step is retried
 with Δt halved, up to ``max_cutbacks`` times, after which :class:`StepFailure` is raised and
 the state is that of the last accepted step.
 """
@@ -154,14 +159,20 @@ class Stepper:
         first = self.attempt(t, h)
         if first.ok or self.solver.snes_newton is None:
             return first
-        # the one iteration was rejected: solve the same step by Newton before cutting Δt
+        # the one iteration was rejected: solve the same step by Newton before cutting Δt,
+        # from newton's predictor, then (if that fails) from u_n
         self.problem.iterated = True
+        its, lin = first.newton, first.linear
         try:
-            fallback = self.attempt(t, h, self.solver.snes_newton)
+            for from_u_n in (False, True):
+                fallback = self.attempt(t, h, self.solver.snes_newton, from_u_n=from_u_n)
+                its, lin = its + fallback.newton, lin + fallback.linear
+                self.problem.version += 1
+                if fallback.ok:
+                    break
         finally:
             self.problem.iterated = False
             self.problem.version += 1
-        its, lin = first.newton + fallback.newton, first.linear + fallback.linear
         if fallback.ok:
             self.total_fallbacks += 1
             return Attempt(True, "", its, lin)
@@ -191,16 +202,18 @@ class Stepper:
         r.scale(-1.0)
         return A, r
 
-    def attempt(self, t: float, h: float, snes=None, loads=None) -> Attempt:
+    def attempt(self, t: float, h: float, snes=None, loads=None,
+                from_u_n: bool | None = None) -> Attempt:
         """One solve of the step to t with Δt = h by ``snes`` (default: the scheme's), with
-        the physics' data at t (or the given load vector: continuation)."""
+        the physics' data at t (or the given load vector: continuation), from u_n or from
+        ``newton``'s predictor (default: u_n for ``linearized``, the predictor otherwise)."""
         solver, problem = self.solver, self.problem
         snes = snes or solver.snes
         linearized = snes is solver.snes and self.options.scheme == Scheme.LINEARIZED
         problem.set_step(t, h, loads)
         ksp = snes.getKSP()
-        # under the linearized scheme its Newton fallback too starts from u_n
-        from_u_n = self.options.scheme == Scheme.LINEARIZED
+        if from_u_n is None:
+            from_u_n = self.options.scheme == Scheme.LINEARIZED
         lin_its = solver.solve(snes, self.x, lambda: self._predict(h, from_u_n), linearized)
         reason = snes.getConvergedReason()
         its = snes.getIterationNumber()
