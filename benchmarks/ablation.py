@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.apps.bench import cases_in_pool, compare
+from muscle_fenics.apps.bench import TRILINEAR_20, cases_in_pool, compare
 
 REFERENCE = ["model.kind=reference", "reference.cell_size=0.0045"]
 """The truth of every case: the O-grid at 4.5 mm (Q2, conforming to sheets and junctions; its
@@ -190,7 +190,7 @@ def run(out: Path, archs, cases, cells, n_offsets: int, jobs: int, rerun: bool) 
                 for off in offsets(n_offsets, case.pinned_z):
                     key = _key(arch, name, c, off)
                     if table.get(key, {}).get("status", "crashed") == "crashed":  # rerun
-                        todo.append((key, arch, [*case.overrides, f"grid.cells={c}",
+                        todo.append((key, arch, [*TRILINEAR_20, *case.overrides, f"grid.cells={c}",
                                                  f"grid.offset={list(off)}"]))
 
     def store(item, result):

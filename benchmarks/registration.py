@@ -27,7 +27,8 @@ logging.getLogger().addFilter(lambda r: r.levelno >= logging.WARNING)
 t0 = time.perf_counter()
 from muscle_fenics.apps.personalise import personalise
 from muscle_fenics.config.scene import load_scene
-scene = load_scene(sys.argv[1], [f"grid.cells={sys.argv[2]}"])
+scene = load_scene(sys.argv[1], ["grid.degree=1", "grid.element=lagrange",
+                                 f"grid.cells={sys.argv[2]}"])
 s = personalise(scene, sys.argv[3], sys.argv[4], log=lambda m: None)
 s["total_s"] = time.perf_counter() - t0
 import csv

@@ -384,7 +384,9 @@ def run_case(case: Case) -> Outcome:
         return Outcome(case.name, False, proc.returncode, seconds, "unexpected exit code", line)
 
 
-INTERRUPT_ARGS = ["--set", "solver.t_end=3.0", "--set", "solver.dt=0.005",
+COARSE = ["--set", "grid.cells=18", "--set", "grid.degree=1", "--set", "grid.element=lagrange"]
+"""The coarse bipennate run: the paper's 20 trilinear hexes (the scene ships quadratic ones)."""
+INTERRUPT_ARGS = [*COARSE, "--set", "solver.t_end=3.0", "--set", "solver.dt=0.005",
                   "--set", "output.checkpoint_every=25", "--set", "output.fields_every=5"]
 
 
@@ -472,7 +474,7 @@ def checkpoint_cost(repeats: int) -> dict:
     for _ in range(repeats):
         for every in (0, 100):
             with tempfile.TemporaryDirectory() as tmp:
-                subprocess.run(_cli("run", scene, "--quiet", "--out", tmp,
+                subprocess.run(_cli("run", scene, "--quiet", "--out", tmp, *COARSE,
                                     "--set", "solver.t_end=5.0", "--set", "solver.dt=0.005",
                                     "--set", "output.fields_every=0", "--set",
                                     f"output.checkpoint_every={every}"),

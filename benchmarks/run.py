@@ -23,6 +23,7 @@ import time
 import tomllib
 from pathlib import Path
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import apply_overrides, scene_from_dict
 from muscle_fenics.stepping.report import StepFailure
@@ -53,7 +54,7 @@ CASES = [  # (name, overrides, keep the fibers, springs and membrane)
 
 
 def measure(overrides, with_fibers, steps, repeats):
-    base = ["activation.constant=0.2", "output.fields_every=0", "solver.dt=0.005",
+    base = [*TRILINEAR_20, "activation.constant=0.2", "output.fields_every=0", "solver.dt=0.005",
             f"solver.t_end={steps * 0.005}", "boundary.ramp_time=0.1"]
     path = SCENES / ("bipennate.toml" if with_fibers else "muscle.toml")
     data = apply_overrides(tomllib.loads(path.read_text()), base + overrides)

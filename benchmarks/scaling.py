@@ -19,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
 
 SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
 CASES = [(150, 20), (300, 50), (600, 100), (1500, 100), (3000, 100)]
-BASE = ["activation.constant=0.2", "output.fields_every=0", "solver.dt=0.005",
+BASE = [*TRILINEAR_20, "activation.constant=0.2", "output.fields_every=0", "solver.dt=0.005",
         "solver.scheme=linearized", "membrane.enabled=false", "tendon_springs.enabled=false",
         "fibers.max_isometric_force=1000.0"]
 

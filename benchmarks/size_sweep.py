@@ -25,7 +25,7 @@ import statistics
 import time
 from pathlib import Path
 
-from muscle_fenics.apps.bench import _case_in_subprocess
+from muscle_fenics.apps.bench import TRILINEAR_20, _case_in_subprocess
 
 ARCHS = ("parallel", "pennate", "bipennate")
 CELLS = (18, 80, 150, 608)
@@ -44,7 +44,7 @@ def _run(arch: str, overrides: list[str]) -> dict:
 
 def measure(arch: str, cells: int, repeats: int) -> dict:
     """The three cases of one scene and grid, ``repeats`` times each."""
-    grid = [f"grid.cells={cells}"]
+    grid = [*TRILINEAR_20, f"grid.cells={cells}"]
     runs = {"newton": [], "linearized": [], "bare": []}
     for _ in range(repeats):
         runs["newton"].append(_run(arch, [*grid, "solver.scheme=newton"]))

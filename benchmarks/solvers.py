@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.apps.bench import _case_in_subprocess
+from muscle_fenics.apps.bench import TRILINEAR_20, _case_in_subprocess
 
 PREVIOUS_LU = 'solver.petsc={pc_factor_mat_solver_type="petsc", pc_factor_mat_ordering_type="nd"}'
 SETTINGS = {
@@ -62,7 +62,7 @@ def run(out: Path, archs, grids, repeats: int) -> dict:
                         key = f"{arch} {cells} {scheme} {setting}"
                         if len(runs.get(key, {}).get("steps_per_s_runs", [])) >= repeats:
                             continue
-                        r = _case_in_subprocess(arch, [f"grid.cells={cells}",
+                        r = _case_in_subprocess(arch, [*TRILINEAR_20, f"grid.cells={cells}",
                                                        f"solver.scheme={scheme}",
                                                        *SETTINGS[setting]])
                         rates = runs.get(key, {}).get("steps_per_s_runs", []) + [

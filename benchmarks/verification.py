@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from muscle_fenics.apps.bench import cases_in_pool, compare
+from muscle_fenics.apps.bench import TRILINEAR_20, cases_in_pool, compare
 
 OGRID_SIZES = (0.0145, 0.006, 0.0045)
 TET_SIZES = (0.006, 0.0045)
@@ -68,7 +68,7 @@ def run(out: Path, archs, quick: bool, rerun: bool, only: str | None = None,
                          {"kind": "reference", "mesh": mesh, "cell_size_m": h,
                           "probes_pullback": True}))
         for cells in () if only == "references" else grids:
-            todo.append((arch, f"embedded {cells}", [f"grid.cells={cells}", *end],
+            todo.append((arch, f"embedded {cells}", [*TRILINEAR_20, f"grid.cells={cells}", *end],
                          {"kind": "embedded", "grid_cells": cells}))
     todo = [t for t in todo if t[1] not in results[t[0]]]
     # the finest references first: they take the longest

@@ -62,7 +62,8 @@ def run_all(out: Path, sets, grids, overrides):
             curves[f"{key}_wire"] = read_forces(wire_dir / "forces.csv")
             for name, cells, degree in grids:
                 sim = build(load_scene(folder / f"{arch}.toml", overrides + [
-                    "output.fields_every=0", f"grid.cells={cells}", f"grid.degree={degree}"]))
+                    "output.fields_every=0", f"grid.cells={cells}", f"grid.degree={degree}",
+                    "grid.element=lagrange"]))
                 run_dir = out / f"{key}_{name}"
                 summaries[f"{key}_{name}"] = sim.run(run_dir, progress=False)
                 curves[f"{key}_{name}"] = read_forces(run_dir / "forces.csv")

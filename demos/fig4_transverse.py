@@ -90,7 +90,8 @@ def scene_for(arch, a):
     patch = (f'[{{kind = "patch", position = {position}, radius = {args.radius}, '
              f'force = [0.0, {args.force}, 0.0]}}]')
     return load_scene(scene_file(arch), [
-        f"grid.cells={args.grid_cells}", "solver.scheme=quasistatic", "solver.dt=1.0",
+        f"grid.cells={args.grid_cells}", "grid.degree=1", "grid.element=lagrange",
+        "solver.scheme=quasistatic", "solver.dt=1.0",
         "solver.t_end=3.0", "boundary.ramp_start=1.0", "boundary.ramp_time=2.0",
         f"activation.constant={a}", f"boundary.loads={patch}", "output.fields_every=1"])
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from mpi4py import MPI
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.personalise import personalise
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
@@ -49,7 +50,8 @@ def say(*text):
 # ## Registration
 
 # %%
-overrides = ["registration.stages=3"] if args.quick else []
+# --quick: 3 stages and the paper's 20 trilinear hexes (the scene ships quadratic ones)
+overrides = ["registration.stages=3", *TRILINEAR_20] if args.quick else []
 generic = load_scene(ROOT / "demos" / "scenes" / "bipennate.toml", overrides)
 summary = personalise(generic, args.out / "registration",
                       str(ROOT / "meshes" / "rectus_femoris.stl"), comm, log=say)

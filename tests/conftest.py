@@ -65,6 +65,11 @@ def cli_env() -> dict:
     return env
 
 
+def cli_sets(overrides) -> list[str]:
+    """The CLI's ``--set`` pairs of scene overrides."""
+    return [a for o in overrides for a in ("--set", o)]
+
+
 def cli_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "muscle_fenics.apps.cli", *args]
 

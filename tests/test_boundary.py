@@ -153,9 +153,11 @@ def test_support_points_in_a_sliver_the_lattice_dropped_are_still_held():
     spacing) instead of refusing the scene: every support point is embedded once."""
     from conftest import SCENES
 
+    from muscle_fenics.apps.bench import TRILINEAR_20
     from muscle_fenics.config.scene import load_scene
 
-    scene = load_scene(SCENES / "pennate.toml", ["grid.cells=30", "grid.offset=[0.0, 0.807, 0.097]",
+    scene = load_scene(SCENES / "pennate.toml", [*TRILINEAR_20, "grid.cells=30",
+                                                 "grid.offset=[0.0, 0.807, 0.097]",
                                                  "membrane.enabled=false"])
     sim = build(scene)
     e = sim.boundary.anchors.elements

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from conftest import SCENES
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
 from muscle_fenics.core.state import StepState
@@ -46,11 +47,12 @@ CASES = {
     "descending limb, λ_rest = 1.3 (newton)": (
         "parallel", [RAMP_1, "fibers.rest_stretch=1.3", "solver.scheme=newton"], "ok"),
     "paper fv (eccentric pole), a = 1 (linearized)": (
-        "bipennate", [RAMP_1, "fibers.force_velocity=paper", "solver.scheme=linearized"], "ok"),
+        "bipennate", [*TRILINEAR_20, RAMP_1, "fibers.force_velocity=paper",
+                      "solver.scheme=linearized"], "ok"),
     "bipennate a = 1 (linearized)": (
-        "bipennate", [RAMP_1, "solver.scheme=linearized"], "ok"),
+        "bipennate", [*TRILINEAR_20, RAMP_1, "solver.scheme=linearized"], "ok"),
     "bipennate a = 1 (newton)": (
-        "bipennate", [RAMP_1, "solver.scheme=newton"], "ok"),
+        "bipennate", [*TRILINEAR_20, RAMP_1, "solver.scheme=newton"], "ok"),
     "fast lengthening at the fv pole, 1000 N axial pull (newton)": (
         "parallel", [*PULL, "fibers.force_velocity=paper", "solver.scheme=newton"], "ok"),
     # an edge case, measured each way: with linear tendon springs it stopped at t = 0.014 s

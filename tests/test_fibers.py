@@ -7,8 +7,9 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import SCENES, forces_serial_and_on_two_ranks, run_rejected
+from conftest import SCENES, cli_sets, forces_serial_and_on_two_ranks, run_rejected
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.describe import fiber_model, make_morph, make_surface
 from muscle_fenics.config.scene import SceneError, load_scene, scene_from_dict
@@ -179,14 +180,13 @@ def test_wire_needs_an_architecture():
 
 @pytest.mark.skip_in_parallel
 @pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
-@pytest.mark.parametrize("arch, grid", [
-    ("bipennate", ["--set", "solver.t_end=0.05"]),
-    ("pennate", ["--set", "solver.t_end=0.02", "--set", "grid.degree=2"]),
-    ("pennate", ["--set", "solver.t_end=0.02", "--set", "grid.degree=2",
-                 "--set", "grid.element='serendipity'"]),
+@pytest.mark.parametrize("arch, grid, degree, element", [
+    ("bipennate", [*TRILINEAR_20, "solver.t_end=0.05"], 1, "lagrange"),
+    ("pennate", ["solver.t_end=0.02", "grid.cells=18", "grid.element=lagrange"], 2, "lagrange"),
+    ("pennate", ["solver.t_end=0.02", "grid.cells=18"], 2, "serendipity"),  # as shipped
 ], ids=["bipennate-trilinear", "pennate-triquadratic", "pennate-serendipity"])
-def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, tmp_path):
-    args = ["run", str(SCENES / f"{arch}.toml"), "--quiet", *grid,
+def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, degree, element, tmp_path):
+    args = ["run", str(SCENES / f"{arch}.toml"), "--quiet", *cli_sets(grid),
             "--set", "activation.constant=0.3", "--set", "fibers.segments_per_fiber=6"]
     s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
     assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-8, atol=1e-9 * np.abs(s[:, 2]).max())
@@ -194,9 +194,8 @@ def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, tmp_path):
     assert summary["n_fibers"] == serial["n_fibers"] and "fibers" in summary["models"]
     if arch == "bipennate":  # the paper's bipennate muscle has 150 fibers by definition
         assert summary["n_fibers"] == 150
-    assert summary["displacement_degree"] == (2 if "grid.degree=2" in grid else 1)
-    assert summary["displacement_element"] == ("serendipity" if "grid.element='serendipity'"
-                                               in grid else "lagrange")
+    assert summary["displacement_degree"] == degree
+    assert summary["displacement_element"] == element
 
 
 # the schemes' physics, one rank (on two: test_fibers_on_two_ranks_give_the_serial_forces)
@@ -209,8 +208,8 @@ def test_linearized_follows_newton_on_the_verification_ramp(arch):
     0.4 / 0.2 / 0.04 %; fv linearised at rest instead: 3.5 / 12.3 / 2.6 %)."""
     from muscle_fenics.apps.bench import run_protocol
 
-    lin = run_protocol(arch, ["solver.scheme=linearized"])
-    newton = run_protocol(arch, ["solver.scheme=newton"])
+    lin = run_protocol(arch, [*TRILINEAR_20, "solver.scheme=linearized"])
+    newton = run_protocol(arch, [*TRILINEAR_20, "solver.scheme=newton"])
     assert lin["status"] == newton["status"] == "ok"
     assert lin["forces"][-1] == pytest.approx(newton["forces"][-1], rel=0.01)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.discretise.fitting import MIN_GAP, fitted_node_shift, sheet_parts
 from muscle_fenics.discretise.grid import Grid, rasterise
 from muscle_fenics.laws.membrane import TriangleMesh, merge
@@ -86,7 +87,8 @@ def test_fitted_grid_holds_the_material_and_integrates_its_fractions(comm):
     from muscle_fenics.config.scene import load_scene
     from muscle_fenics.discretise.discretisation import raster_of
 
-    p = plan(load_scene(SCENES / "pennate.toml", ["grid.cells=80", "grid.fit_sheets=true"]))
+    p = plan(load_scene(SCENES / "pennate.toml", [*TRILINEAR_20, "grid.cells=80",
+                                                   "grid.fit_sheets=true"]))
     fitted = raster_of(p.muscle, p.grid)
     assert fitted.node_shift is not None and np.any(fitted.node_shift)
     regular = rasterise(p.muscle.surface, 80, p.grid.samples, p.muscle.is_tendon,

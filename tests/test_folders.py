@@ -15,7 +15,9 @@ import subprocess
 import time
 
 import pytest
-from conftest import SCENES, cli_command, cli_env
+from conftest import SCENES, cli_command, cli_env, cli_sets
+
+from muscle_fenics.apps.bench import TRILINEAR_20
 
 pytestmark = pytest.mark.skip_in_parallel
 LONG = ["--set", "solver.t_end=60.0", "--set", "solver.dt=0.005", "--set",
@@ -146,9 +148,9 @@ def test_a_full_disk_ends_the_run_with_a_summary_and_complete_indexes(tmp_path):
     try:
         out = mount / "o"
         proc = subprocess.run(cli_command(
-            "run", str(SCENES / "pennate.toml"), "--out", str(out), "--quiet", "--set",
-            "solver.t_end=1.0", "--set", "output.fields_every=1"), capture_output=True,
-            text=True, env=cli_env(), timeout=600)
+            "run", str(SCENES / "pennate.toml"), "--out", str(out), "--quiet",
+            *cli_sets([*TRILINEAR_20, "solver.t_end=1.0", "output.fields_every=1"])),
+            capture_output=True, text=True, env=cli_env(), timeout=600)
         assert proc.returncode == 1, proc.stderr
         lines = [line for line in proc.stderr.splitlines() if "INFO" not in line]
         assert len(lines) == 1 and "ENOSPC" in lines[0] and str(out) in lines[0], lines

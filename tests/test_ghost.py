@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from conftest import SCENES
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
 from muscle_fenics.core.state import StepState
@@ -114,7 +115,7 @@ def test_fine_grid_newton_does_not_crawl():
     5 ms step (measured 6, 7, 6); without it steps are cut back."""
     # measured with the paper's tendon; with the shipped 1.2 GPa tendon one of the steps takes
     # 13 iterations (no cut-back)
-    base = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.02",
+    base = [*TRILINEAR_20, "solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.02",
             "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "grid.cells=80",
             "tendon_springs.youngs_modulus=200e3", "tendon_springs.strain_at_max_force=0",
             "fibers.specific_tension=0"]  # and the paper's fiber density (F0 = 820 N)

@@ -8,6 +8,7 @@ import pytest
 import ufl
 from conftest import SCENES, raster_for
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.config.describe import make_surface, tissue_classifier
 from muscle_fenics.config.scene import scene_from_dict
 from muscle_fenics.discretise.grid import Grid, gauss_1d, rasterise, rule_degree, subbox_weights
@@ -186,7 +187,7 @@ def test_flat_aponeuroses_get_node_planes(cells):
         raster_of,
     )
 
-    p = plan(load_scene(SCENES / "bipennate.toml", [f"grid.cells={cells}",
+    p = plan(load_scene(SCENES / "bipennate.toml", [*TRILINEAR_20, f"grid.cells={cells}",
                                                     "grid.align_sheets=true",
                                                     "grid.offset=[0.0, 0.37, 0.0]"]))
     size = float(np.max(np.ptp(p.muscle.surface.vertices, axis=0)))
@@ -194,9 +195,9 @@ def test_flat_aponeuroses_get_node_planes(cells):
     r = raster_of(p.muscle, p.grid)
     k = (0.0 - r.origin[2]) / r.spacing[2]
     assert abs(k - round(k)) < 1e-9
-    pennate = plan(load_scene(SCENES / "pennate.toml", []))
+    pennate = plan(load_scene(SCENES / "pennate.toml", list(TRILINEAR_20)))
     assert planar_sheets(pennate.muscle.membrane.sheet, size) == ()
-    shifted = plan(load_scene(SCENES / "bipennate.toml", ["grid.align_sheets=true",
+    shifted = plan(load_scene(SCENES / "bipennate.toml", [*TRILINEAR_20, "grid.align_sheets=true",
                                                           "grid.offset=[0.0, 0.0, 0.3]"]))
     with pytest.raises(DiscretisationError, match="grid.offset"):
         raster_of(shifted.muscle, shifted.grid)
@@ -212,7 +213,7 @@ def test_triquadratic_lattice_gives_every_node_mass(comm):
     from muscle_fenics.config.scene import load_scene
 
     sim = build(load_scene(SCENES / "bipennate.toml", [
-        "grid.degree=2", "grid.cells=18", "grid.align_sheets=false",
+        "grid.degree=2", "grid.element=lagrange", "grid.cells=18", "grid.align_sheets=false",
         "grid.offset=[0.0, 0.973, 0.676]", "solver.scheme=newton"]))
     mass = sim.stepper.problem.mass.array
     assert comm.allreduce(int(np.sum(mass <= 0.0))) == 0

@@ -10,7 +10,7 @@ from __future__ import annotations
 import meshio
 import numpy as np
 import pytest
-from conftest import SCENES, run_rejected
+from conftest import SCENES, cli_sets, run_rejected
 
 from muscle_fenics.meshes.box import box_surface
 from muscle_fenics.model.surface import SurfaceError, crossing_triangles, load_surface
@@ -83,10 +83,13 @@ def test_an_all_belly_muscle_runs(tmp_path):
 
 
 def test_the_budget_refuses_what_does_not_fit(tmp_path, capsys):
+    from muscle_fenics.apps.bench import TRILINEAR_20
     from muscle_fenics.apps.cli import main
 
     scene = str(SCENES / "bipennate.toml")
-    assert main(["run", scene, "--out", str(tmp_path / "o"), "--max-memory", "100M"]) == 2
+    coarse = cli_sets(TRILINEAR_20)  # where Python and DOLFINx are most of the estimate
+    assert main(["run", scene, *coarse, "--out", str(tmp_path / "o"), "--max-memory",
+                 "100M"]) == 2
     err = capsys.readouterr().err
     assert "--max-memory" in err and "Python and DOLFINx" in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
@@ -99,16 +102,19 @@ def test_the_budget_refuses_what_does_not_fit(tmp_path, capsys):
 def test_the_memory_estimate_is_within_a_factor_of_the_measured_peaks():
     """The model of muscle_fenics/discretise/budget.py against peak resident sizes measured with
     /usr/bin/time on this code (docs/benchmarks.md): within -10 % / +30 % (conservative)."""
+    from muscle_fenics.apps.bench import TRILINEAR_20
     from muscle_fenics.config.describe import plan
     from muscle_fenics.config.scene import load_scene
     from muscle_fenics.discretise.budget import estimate
 
-    measured_MB = [(("bipennate", ["grid.cells=656"]), 280),
-                   (("bipennate", ["grid.cells=5000"]), 983),
+    measured_MB = [(("bipennate", [*TRILINEAR_20, "grid.cells=656"]), 280),
+                   (("bipennate", [*TRILINEAR_20, "grid.cells=5000"]), 983),
                    (("parallel", ["model.kind=reference", "reference.cell_size=0.0045"]), 799),
                    (("parallel", ["model.kind=reference", "reference.cell_size=0.0035"]), 1755),
-                   (("bipennate", ["fibers.n_fibers=2000", "fibers.segments_per_fiber=200"]),
-                    3880)]
+                   (("bipennate", [*TRILINEAR_20, "fibers.n_fibers=2000",
+                                   "fibers.segments_per_fiber=200"]), 3880),
+                   (("bipennate", []), 578),  # as shipped: 68–72 triquadratic hexes
+                   (("pennate", []), 386)]  # as shipped: 70–81 serendipity hexes
     for (scene, sets), mb in measured_MB:
         e = estimate(plan(load_scene(SCENES / f"{scene}.toml", sets)))
         assert 0.9 * mb <= e.memory_bytes / 1e6 <= 1.3 * mb, (scene, sets, e)

@@ -12,6 +12,7 @@ import ufl
 from mpi4py import MPI
 from scipy.spatial.transform import Rotation
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.core.petsc import ADD, REVERSE
 from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.aponeurosis import Membrane
@@ -254,7 +255,7 @@ def test_shipped_pennate_scenes_assemble_the_membrane():
         assert len(sheet.triangles) == n_sheets * 2 * nu * nv
         law = sim.membrane.law  # the shipped physiological sheet (Grega et al. 2020)
         assert law.youngs_modulus == 50e6 and law.transverse == 2.5e6 and law.thickness == 1e-3
-    sim = build(load_scene(SCENES / "bipennate.toml", ["membrane.enabled=false"]))
+    sim = build(load_scene(SCENES / "bipennate.toml", [*TRILINEAR_20, "membrane.enabled=false"]))
     assert "membrane" not in sim.models and sim.membrane is None
 
 
@@ -317,6 +318,6 @@ def test_membrane_file_outside_the_grid_is_a_clear_error(tmp_out):
         meshio.write_points_cells(str(path), np.array([[0.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0]]),
                                   [("triangle", np.array([[0, 1, 2]]))])
     MPI.COMM_WORLD.barrier()
-    scene = load_scene(SCENES / "pennate.toml", [f"membrane.file='{path}'"])
+    scene = load_scene(SCENES / "pennate.toml", [*TRILINEAR_20, f"membrane.file='{path}'"])
     with pytest.raises(SceneError, match="membrane.file.*lie outside the grid"):
         build(scene)

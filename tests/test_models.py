@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 from conftest import SCENES
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
 
@@ -14,14 +15,14 @@ CASES = {
     # name: (scene, overrides, the models that must be assembled)
     # (the rasterised grid holds the tendon extremities by embedded anchors, "supports", and
     # ties its cut hexes by the ghost penalty)
-    "bipennate, all": ("bipennate", [],
+    "bipennate, all": ("bipennate", list(TRILINEAR_20),
                        ["matrix", "fibers", "tendon_springs", "membrane", "supports",
                         "ghost_penalty", "inertia"]),
-    "no membrane": ("bipennate", ["membrane.enabled=false"],
+    "no membrane": ("bipennate", [*TRILINEAR_20, "membrane.enabled=false"],
                     ["matrix", "fibers", "tendon_springs", "supports", "ghost_penalty",
                      "inertia"]),
     "no membrane, no springs, no ghost penalty": (
-        "bipennate", ["membrane.enabled=false", "tendon_springs.enabled=false",
+        "bipennate", [*TRILINEAR_20, "membrane.enabled=false", "tendon_springs.enabled=false",
                       "grid.ghost_penalty=0"], ["matrix", "fibers", "supports", "inertia"]),
     "quasi-static: no mass": ("parallel", ["solver.scheme=quasistatic", "solver.dt=0.01"],
                               ["matrix", "fibers", "tendon_springs", "supports",

@@ -6,7 +6,9 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import SCENES, cli_command, cli_env
+from conftest import SCENES, cli_command, cli_env, cli_sets
+
+from muscle_fenics.apps.bench import TRILINEAR_20
 
 RAMP = "activation={ramp={t0=0.0, t1=0.02, a0=0.0, a1=1.0}}"
 
@@ -15,8 +17,8 @@ RAMP = "activation={ramp={t0=0.0, t1=0.02, a0=0.0, a1=1.0}}"
 def pennate_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("plot") / "run"
     done = subprocess.run(cli_command(
-        "run", str(SCENES / "pennate.toml"), "--out", str(out), "--quiet", "--set",
-        "solver.t_end=0.04", "--set", "output.fields_every=2", "--set", RAMP),
+        "run", str(SCENES / "pennate.toml"), "--out", str(out), "--quiet", *cli_sets(TRILINEAR_20),
+        "--set", "solver.t_end=0.04", "--set", "output.fields_every=2", "--set", RAMP),
         env=cli_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     return out

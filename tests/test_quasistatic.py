@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import SCENES, forces_serial_and_on_two_ranks, run_rejected
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
 
@@ -26,7 +27,7 @@ def test_full_activation_from_rest_in_one_output_step(scene, tmp_out):
     """What plain cut-backs could not do (the activation 0 → 1 does not shrink with Δt):
     every output step converges, the first by several continuation sub-steps (pennate,
     bipennate)."""
-    sim = build(load_scene(SCENES / f"{scene}.toml", QUASISTATIC_A1))
+    sim = build(load_scene(SCENES / f"{scene}.toml", [*TRILINEAR_20, *QUASISTATIC_A1]))
     summary = sim.run(tmp_out / scene, progress=False)
     assert summary["status"] == "ok", summary["message"]
     assert summary["n_steps"] == 5 and summary["quasistatic_substeps"] >= 5

@@ -26,10 +26,12 @@ from conftest import (
     assert_meshio_reads_the_series,
     cli_command,
     cli_env,
+    cli_sets,
     forces_serial_and_on_two_ranks,
 )
 from mpi4py import MPI
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.run.series import SeriesWriter, read_series
 
 STEPS = ["solver.t_end=0.4", "solver.dt=0.005", "output.checkpoint_every=9",
@@ -107,7 +109,7 @@ def _wait_rows(out, n, proc, timeout=180):
 @pytest.mark.skip_in_parallel
 def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(tmp_path):
     scene = str(SCENES / "bipennate.toml")
-    sets = [a for s in STEPS for a in ("--set", s)]
+    sets = cli_sets([*TRILINEAR_20, *STEPS])
     full = tmp_path / "full"
     done = subprocess.run(cli_command("run", scene, "--out", str(full), "--quiet", *sets),
                           env=cli_env(), capture_output=True, text=True)
@@ -164,7 +166,7 @@ def test_resume_recomputes_the_tail_to_the_same_forces(cells, comm, tmp_out):
     # cut-back edge, where two-rank round-off (not bit-reproducible from run to run, even with
     # a fresh LU) changes which steps are cut back — uninterrupted runs then differ too
     # (docs/findings.md, "Two ranks at a cut-back edge")
-    scene = load_scene(SCENES / "pennate.toml", [*STEPS, "solver.t_end=0.2",
+    scene = load_scene(SCENES / "pennate.toml", [*TRILINEAR_20, *STEPS, "solver.t_end=0.2",
                                                  f"grid.cells={cells}",
                                                  "tendon_springs.youngs_modulus=200e3",
                                                  "tendon_springs.strain_at_max_force=0"])
@@ -244,7 +246,8 @@ def test_meshio_reads_finished_runs_written_serially_and_on_two_ranks(tmp_path):
     meshio reads every step of every series from another folder, with read_series' arrays;
     the two runs' fiber and sheet series (rank 0's gathered arrays) are equal."""
     s, p, _ = forces_serial_and_on_two_ranks(
-        ["run", str(SCENES / "pennate.toml"), "--quiet", "--set", "solver.t_end=0.02",
+        ["run", str(SCENES / "pennate.toml"), "--quiet", *cli_sets(TRILINEAR_20),
+         "--set", "solver.t_end=0.02",
          "--set", "activation.constant=0.5", "--set", "output.fields_every=1"], tmp_path)
     assert np.allclose(s[:, 2], p[:, 2], rtol=1e-8)
     for run in ("s", "p"):

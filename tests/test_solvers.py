@@ -14,6 +14,7 @@ import pytest
 from conftest import SCENES, run_rejected
 from mpi4py import MPI
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene
 
@@ -73,7 +74,8 @@ def test_the_factorisation_by_size(cells):
     (the measured crossover, petsc.py)."""
     from muscle_fenics.core.petsc import MUMPS_ABOVE
 
-    sim = build(load_scene(SCENES / "pennate.toml", [*NEWTON, f"grid.cells={cells}"]))
+    sim = build(load_scene(SCENES / "pennate.toml", [*NEWTON, *TRILINEAR_20,
+                                                      f"grid.cells={cells}"]))
     sim.stepper.warm_up()
     sim.stepper.advance(0.0, 0.005)  # PETSc sets the PC up at the first solve
     pc = sim.stepper.solver.snes.getKSP().getPC()
@@ -84,7 +86,7 @@ def test_the_factorisation_by_size(cells):
 def test_petscs_lu_and_mumps_give_the_same_steps(tmp_out):
     """The pennate scene on 88 hexes (537 dofs: PETSc's LU by default) with MUMPS instead, and
     with PETSc's default ordering (nested dissection): the same Newton solutions."""
-    sets = ["grid.cells=80", "solver.t_end=0.02"]
+    sets = [*TRILINEAR_20, "grid.cells=80", "solver.t_end=0.02"]
     rcm, _, sim = _forces("pennate.toml", sets, tmp_out / "rcm")
     assert MPI.COMM_WORLD.size > 1 or sim.stepper.solver.snes.getKSP().getPC() \
         .getFactorSolverType() == "petsc"
@@ -99,7 +101,7 @@ def test_petscs_lu_and_mumps_give_the_same_steps(tmp_out):
 def test_the_line_search_is_a_scene_choice(tmp_out):
     """``snes_linesearch_type`` reaches Newton: the critical-point search converges to the
     backtracking one's forces (docs/benchmarks.md "Line searches" compares their cost)."""
-    sets = ["grid.cells=18", "solver.t_end=0.02"]
+    sets = [*TRILINEAR_20, "solver.t_end=0.02"]
     bt, _, _ = _forces("pennate.toml", sets, tmp_out / "bt")
     cp, _, sim = _forces("pennate.toml", [*sets, 'solver.petsc={snes_linesearch_type="cp"}'],
                          tmp_out / "cp")

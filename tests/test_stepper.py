@@ -12,6 +12,7 @@ import ufl
 from analytic import uniaxial
 from conftest import SCENES, raster_for
 
+from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
 from muscle_fenics.config.scene import load_scene, scene_from_dict
 from muscle_fenics.core.options import Scheme, SolverOptions
@@ -168,7 +169,7 @@ def test_linearized_fallbacks_complete_a_fine_bipennate_grid():
 
     # with the paper's fiber density (F0 = 1000 N): at the shipped 378 N (25 N/cm²) the ramp
     # needs no fallback on this grid (measured: one iteration on each of its 26 steps)
-    grid = ["grid.cells=150", "solver.t_end=0.13", "fibers.specific_tension=0"]
+    grid = [*TRILINEAR_20, "grid.cells=150", "solver.t_end=0.13", "fibers.specific_tension=0"]
     lin = run_protocol("bipennate", [*grid, "solver.scheme=linearized"])
     new = run_protocol("bipennate", [*grid, "solver.scheme=newton"])
     assert lin["status"] == new["status"] == "ok", lin["message"]

@@ -42,6 +42,9 @@ from muscle_fenics.run.driver import Observer
 SCENES = Path(__file__).resolve().parents[2] / "demos" / "scenes"
 PROTOCOL = ["solver.scheme=newton", "solver.dt=0.005", "solver.t_end=0.2",
             "activation.ramp={t0=0.0, t1=0.1, a0=0.0, a1=0.5}", "output.fields_every=0"]
+TRILINEAR_20 = ("grid.cells=18", "grid.degree=1", "grid.element=lagrange")
+"""The paper's coarse grid (18 target cells: 20 trilinear hexes on the unshifted lattice) on any
+shipped scene; the pennate and bipennate scenes ship quadratic hexes."""
 VARIANTS = {"parallel": [], "pennate": [], "bipennate": []}
 """Overrides of the shipped scenes under the protocol (none: the scenes as shipped)."""
 # the reference's cost in a bench row is the stored run's (measured alone or beside one other
@@ -289,7 +292,8 @@ def sweep(quick: bool) -> list[tuple[str, list[str]]]:
                                                     "grid.element=serendipity",
                                                     f"solver.scheme={s}"])
                   for c in (18, 30, 80) for s in ("linearized", "newton")]
-    return cases
+    # on the paper's trilinear hexes unless a case says otherwise (the scenes ship quadratic)
+    return [(label, [*TRILINEAR_20, *overrides]) for label, overrides in cases]
 
 
 def stored_reference(arch: str, folder: Path) -> dict | None:

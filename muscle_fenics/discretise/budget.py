@@ -9,7 +9,11 @@ Memory (all ranks together), fitted to peak resident sizes measured on this code
 with M_base = 250 MB (Python, DOLFINx, the compiled forms), N the displacement dofs, c =
 1 200 B on the embedded lattice and 420 B on the reference (the sparse LU factor grows as
 ≈ N^1.35 in 3D: measured exponents 1.32–1.36), m_seg = 9 kB per embedded segment or
-triangle (embedding weights, Jacobian maps), m_step = 150 B per step (the rows kept for
+triangle on trilinear hexes (embedding weights, Jacobian maps), × (n_e / 8)^1.6 for hexes of
+n_e nodes (27 triquadratic, 20 serendipity: every point's weights and every segment's JᵀKJ
+blocks span the hex's nodes; the exponent fitted to the shipped quadratic scenes' peaks, 578 MB
+for 68–72 triquadratic bipennate hexes and 386 MB for 70–81 serendipity pennate ones, under
+their EMG bursts: 543 / 394 MB estimated), m_step = 150 B per step (the rows kept for
 forces.sto). The dofs: 3·1.1·(n^⅓ + 1)³ for a lattice of n trilinear hexes (a compact blob;
 its vertices), 3·1.1·(2 n^⅓ + 1)³ triquadratic, 3·1.1·((n^⅓ + 1)³ + 3 n^⅓ (n^⅓ + 1)²)
 serendipity (vertices and edges; the shipped lattice, grid.cells = 18: 156 / 802 / 496
@@ -34,6 +38,7 @@ BASE_BYTES = 250e6
 LU_COEFFICIENT = {ModelKind.EMBEDDED: 1200.0, ModelKind.REFERENCE: 420.0}
 LU_EXPONENT = 1.35
 SEGMENT_BYTES = 9e3
+SEGMENT_NODES_EXPONENT = 1.6
 STEP_BYTES = 150.0
 REFERENCE_DOFS_PER_H3 = 57.0
 
@@ -88,6 +93,10 @@ def estimate(plan, n_ranks: int = 1) -> Estimate:
         size = ("grid.cells", plan.grid.cells)
     else:
         dofs, size = 0.0, ("model.kind", plan.model.value)
+    per_segment = SEGMENT_BYTES
+    if plan.model == ModelKind.EMBEDDED and plan.grid.degree == 2:
+        hex_nodes = 20 if plan.grid.element == HexElement.SERENDIPITY else 27
+        per_segment *= (hex_nodes / 8) ** SEGMENT_NODES_EXPONENT
     segments = 0
     parts = {}
     if muscle.fibers is not None:
@@ -106,7 +115,7 @@ def estimate(plan, n_ranks: int = 1) -> Estimate:
         segments = 0  # the reference carries the fibers as a continuum
     steps = max(1, round(plan.t_end / plan.dt))
     solver = LU_COEFFICIENT.get(plan.model, 0.0) * dofs ** LU_EXPONENT
-    embedded = SEGMENT_BYTES * segments
+    embedded = per_segment * segments
     memory = BASE_BYTES * n_ranks + solver + embedded + STEP_BYTES * steps
     driver, value = size
     if embedded > solver and parts:
