@@ -15,9 +15,12 @@ morphed) at the end.
   boundary; Q2 on curved hexes) at ``OGRID_SIZES`` (n = 2, 4, 6 cells across the template
   square), its convergence order from successive differences;
 - the gmsh-tetrahedra reference (P2, sheets embedded) at ``TET_SIZES``: the second truth;
-- the embedded model on ``GRIDS`` (the shipped configuration): peak-force error, time-course
-  error max_t |F(t) − F_ref(t)| / F_ref,peak and displacement error RMS|u − u_ref| at the
-  probes, against the finest O-grid reference, with the wall time per step.
+- the embedded model on ``GRIDS`` (trilinear hexes, ``TRILINEAR_20`` of
+  muscle_fenics/apps/bench.py with ``grid.cells`` from GRIDS) and on the scene's own grid
+  ("embedded as shipped": quadratic hexes for the pennate muscles): peak-force error,
+  time-course error max_t |F(t) − F_ref(t)| / F_ref,peak and displacement error
+  RMS|u − u_ref| at the probes, against the finest O-grid reference, with the wall time per
+  step.
 
 Every case runs in its own process and is stored in DIR/verification_ARCH.json as soon as it
 is done (reruns skip stored cases; ``--rerun`` recomputes); DIR/verification.md is written
@@ -70,6 +73,9 @@ def run(out: Path, archs, quick: bool, rerun: bool, only: str | None = None,
         for cells in () if only == "references" else grids:
             todo.append((arch, f"embedded {cells}", [*TRILINEAR_20, f"grid.cells={cells}", *end],
                          {"kind": "embedded", "grid_cells": cells}))
+        if only != "references" and not quick:  # the scene's own grid, as shipped
+            todo.append((arch, "embedded as shipped", list(end),
+                         {"kind": "embedded", "grid_cells": "shipped"}))
     todo = [t for t in todo if t[1] not in results[t[0]]]
     # the finest references first: they take the longest
     todo.sort(key=lambda t: (t[3]["kind"] != "reference", t[3].get("cell_size_m", 0.0)))
