@@ -70,7 +70,11 @@ def test_jacobian_matches_central_differences(scene, overrides):
     w = x0.copy()
     w.array[:] = rng.standard_normal(w.array.shape) * free
 
-    errors = jacobian_errors(st, x0, w, (1e-2 * amplitude, 1e-3 * amplitude), sim.comm)
+    # three ε: a sheet triangle whose collagen switch (I4 = 1, C¹) lies within the larger ε's
+    # reach spoils those (measured on 2 ranks of the shipped 72-hex bipennate grid: 4.8e-5,
+    # 1.0e-5, then 3.7e-11; with the isotropic sheet 1.7e-7, 1.7e-9, 3.7e-11)
+    errors = jacobian_errors(st, x0, w, (1e-2 * amplitude, 1e-3 * amplitude, 1e-4 * amplitude),
+                             sim.comm)
     assert min(errors) < 1e-6, errors
 
 
