@@ -4,8 +4,10 @@
 # Parallel, pennate and bipennate fibers in the typical muscle, both tendon ends fixed, the
 # activation an EMG-shaped burst (`demos/scenes/emg_burst.csv`). For each architecture: the
 # 1D wire (the equilibrium muscle–tendon unit: same law, F0 and tendon), the embedded
-# multi-fiber model on the coarse grid (≈20 hexes), on the same lattice kind with triquadratic
-# hexes (≈46 hexes, `grid.degree = 2`) and on a fine grid (≈656 hexes), for two
+# multi-fiber model on the coarse grid (≈20 trilinear hexes), on the same lattice kind with
+# triquadratic hexes (≈46 hexes, `grid.degree = 2`), on the scene's own grid (the shipped
+# scenes: 72 serendipity hexes for the pennate muscle, 72 triquadratic for the bipennate one)
+# and on a fine grid (≈656 hexes), for two
 # sets of scenes: the shipped ones (`demos/scenes/`: physiological tendons and aponeuroses)
 # and the paper's settings (`demos/scenes/paper/`: its fiber counts and forces, its 200 kPa
 # tendon springs and sheet). Writes `fig3.csv`
@@ -61,9 +63,12 @@ def run_all(out: Path, sets, grids, overrides):
             summaries[f"{key}_wire"] = run_wire(plan(scene), wire_dir, comm)
             curves[f"{key}_wire"] = read_forces(wire_dir / "forces.csv")
             for name, cells, degree in grids:
+                if cells is None and set_name != "shipped":
+                    continue  # the paper's scenes' own grid is the coarse one
+                grid = [] if cells is None else [f"grid.cells={cells}", f"grid.degree={degree}",
+                                                 "grid.element=lagrange"]
                 sim = build(load_scene(folder / f"{arch}.toml", overrides + [
-                    "output.fields_every=0", f"grid.cells={cells}", f"grid.degree={degree}",
-                    "grid.element=lagrange"]))
+                    "output.fields_every=0", *grid]))
                 run_dir = out / f"{key}_{name}"
                 summaries[f"{key}_{name}"] = sim.run(run_dir, progress=False)
                 curves[f"{key}_{name}"] = read_forces(run_dir / "forces.csv")
@@ -100,7 +105,7 @@ def write_outputs(out: Path, sets, curves, summaries):
     fig, axes = plt.subplots(len(sets), 3, figsize=(13, 3.8 * len(sets)), sharey=False,
                              squeeze=False)
     styles = {"wire": ("C0", "-"), "coarse": ("C3", "-"), "triquadratic": ("C2", "-"),
-              "fine": ("k", "--")}
+              "shipped": ("C1", ":"), "fine": ("k", "--")}
     for row, set_name in zip(axes, sets, strict=True):
         for ax, arch in zip(row, ARCHITECTURES, strict=True):
             for n in names:
@@ -108,7 +113,8 @@ def write_outputs(out: Path, sets, curves, summaries):
                     kind = n.rsplit("_", 1)[1]
                     color, ls = styles[kind]
                     cells = summaries[n]["n_cells"]
-                    label = "1D Hill wire" if kind == "wire" else f"{kind} grid ({cells} hexes)"
+                    label = ("1D Hill wire" if kind == "wire" else f"as shipped ({cells} hexes)"
+                             if kind == "shipped" else f"{kind} grid ({cells} hexes)")
                     ax.plot(*curves[n], color=color, ls=ls, label=label)
             ax.set_title(f"{arch} ({set_name} scene)")
             ax.set_xlabel("time (s)")
@@ -131,7 +137,8 @@ if __name__ == "__main__":
         sets, grids = ["shipped"], [("coarse", 18, 1)]
         overrides = ["solver.t_end=0.2", "fibers.segments_per_fiber=8"]
     else:
-        sets, grids = args.sets, [("coarse", 18, 1), ("triquadratic", 30, 2), ("fine", 608, 1)]
+        sets, grids = args.sets, [("coarse", 18, 1), ("triquadratic", 30, 2),
+                                  ("shipped", None, None), ("fine", 608, 1)]
         overrides = ["solver.scheme=newton"]
     curves, summaries = run_all(args.out, sets, grids, overrides)
     write_outputs(args.out, sets, curves, summaries)

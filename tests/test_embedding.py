@@ -129,3 +129,36 @@ def test_J_reproduces_quadratic_fields_in_quadratic_hexes(space, family, n_shape
     assert emb.N.shape[1] == n_shape
     assert np.max(np.abs(emb.positions(u.x.array) - _quadratic(p[emb.owned].T).T)) < 1e-14
     assert V.mesh.comm.allreduce(len(emb.owned)) == len(p)
+
+
+@pytest.mark.skip_in_parallel  # in place only in a serial BAIJ matrix; 2 ranks keep the inserts
+def test_blocks_written_in_place_give_the_inserts_matrix(monkeypatch):
+    """The embedded terms' and the ghost penalty's Jacobian blocks written in place into the
+    serial BAIJ matrix (:class:`BlockPattern`, every term bound after the first Jacobian) give
+    PETSc's blocked inserts' matrix, entry for entry (triquadratic hexes: 27-node blocks)."""
+    from conftest import SCENES
+
+    import muscle_fenics.core.petsc as mp
+    from muscle_fenics.apps.simulation import build
+    from muscle_fenics.config.scene import load_scene
+
+    def jacobian(bound: bool):
+        sim = build(load_scene(SCENES / "bipennate.toml", [
+            "grid.cells=18", "activation.constant=0.5", "fibers.segments_per_fiber=5"]))
+        st = sim.stepper
+        st.warm_up()  # the first Jacobian: A assembled with its final pattern, terms bound
+        patterns = [t.elements._map().pattern if hasattr(t, "elements") else t._pattern
+                    for t in st.problem.tangent_terms]
+        A = st.solver.A
+        assert len(patterns) == 5 and all(
+            (p._slots[A.handle][1] is not None) == bound for p in patterns)
+        st.x.array[:] = 1e-4 * np.random.default_rng(3).standard_normal(st.x.array.shape)
+        st.problem.set_step(0.005, 0.005)
+        st.problem.jacobian(st.x, A)
+        return A.getValuesCSR()
+
+    in_place = jacobian(True)
+    monkeypatch.setattr(mp, "_BAIJ_ARRAY", None)
+    inserts = jacobian(False)
+    for a, b in zip(in_place, inserts, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -5,6 +5,9 @@
 - MINRES that stops at its iteration cap must not abort SNES: ``setMaxKSPFailures`` is raised
   and the cap is treated as an inexact Newton step.
 - Reasons are turned into names for messages.
+- petsc4py has no access to a BAIJ matrix's value array: :class:`BlockPattern` reaches it
+  through ``MatSeqBAIJGetArray`` (ctypes), so that the embedded terms' fixed blocks are added
+  in place instead of through ``MatSetValuesBlocked``, which searches every block's column.
 - DOLFINx 0.5.2 / FFCx 0.5.0 miscompute a cell integral that mixes quadrature rules of
   different degree when Quadrature-element coefficients are involved (measured: the residual of
   φ_m Ψ_dev dx₂ + φ̄_m Ψ_vol dx₁ + φ̄_t Ψ_vol dx₁ differs from the sum of its terms by 2e-4,
@@ -14,11 +17,14 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import itertools
 from pathlib import Path
 
 import dolfinx
 import dolfinx.fem.petsc
+import numba
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -385,3 +391,95 @@ def create_extended_matrix(form, index_map, rows_global, cols_global,
     if not np.all(ok) or form.mesh.comm.size > 1:
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
     return A
+
+
+def _baij_array_functions():
+    """(MatSeqBAIJGetArray, MatSeqBAIJRestoreArray) of the PETSc library petsc4py runs on, or
+    None where it cannot be found (the blocked inserts are then used)."""
+    for name in ("petsc_real", "petsc"):
+        path = ctypes.util.find_library(name)
+        if path is None:
+            continue
+        try:
+            lib = ctypes.CDLL(path)
+            get, restore = lib.MatSeqBAIJGetArray, lib.MatSeqBAIJRestoreArray
+        except (OSError, AttributeError):
+            continue
+        for f in (get, restore):
+            f.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.POINTER(ctypes.c_double))]
+            f.restype = ctypes.c_int
+        return get, restore
+    return None
+
+
+_BAIJ_ARRAY = _baij_array_functions() if PETSc.ScalarType == np.float64 else None
+
+
+class BlockPattern:
+    """A fixed set of 3×3 node-pair blocks that a term adds to every Jacobian: block k at
+    (``rows[k]``, ``cols[k]``) (global node indices), in the CSR order of (``rowmap``,
+    ``indptr``, ``indices``) that ``setValuesBlockedIJV`` takes; the values (blocks, 9), each
+    block row-major.
+
+    :meth:`add` inserts them with ``MatSetValuesBlocked`` (ADD), which searches every block's
+    column in its row: ≈ 150 ns a block, 9 ms per Jacobian for the 62 000 embedded blocks of
+    the shipped pennate scene (72 serendipity hexes). Once :meth:`bind` has seen a sequential
+    BAIJ matrix assembled (its pattern final: the embedded pairs are part of it from the
+    start, :func:`create_extended_matrix`), the blocks' slots in its value array are known and
+    :meth:`add` writes there in place (BAIJ stores a block column-major). Under MPI the rows
+    are split into diagonal and off-diagonal parts: the inserts stay."""
+
+    def __init__(self, rowmap, indptr, indices, rows, cols):
+        self.rowmap = np.asarray(rowmap, dtype=np.int32)
+        self.indptr = np.asarray(indptr, dtype=np.int32)
+        self.indices = np.asarray(indices, dtype=np.int32)
+        self.rows = np.asarray(rows, dtype=np.int64)
+        self.cols = np.asarray(cols, dtype=np.int64)
+        self._slots: dict[int, tuple] = {}
+        """Mat handle -> (the Mat, kept so that its address is not reused; the slots; the
+        number of blocks of its value array)."""
+
+    def bind(self, A) -> None:
+        """Find the blocks' slots in A's value array (A sequential BAIJ, bs 3, assembled);
+        anything else keeps the inserts."""
+        if A.handle in self._slots:
+            return
+        slots, n_blocks = None, 0
+        if (_BAIJ_ARRAY is not None and A.getType() == PETSc.Mat.Type.SEQBAIJ
+                and A.getBlockSize() == 3 and A.assembled and len(self.rows)):
+            ia, ja = A.getRowIJ(symmetric=False, compressed=True)
+            n = A.getSize()[1] // 3
+            keys = np.repeat(np.arange(len(ia) - 1, dtype=np.int64), np.diff(ia)) * n + ja
+            want = self.rows * n + self.cols
+            pos = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
+            if np.all(keys[pos] == want):
+                slots, n_blocks = pos, len(ja)
+        self._slots[A.handle] = (A, slots, n_blocks)
+
+    def add(self, A, values: np.ndarray) -> None:
+        """A += the blocks with these values (ADD; A is assembled afterwards)."""
+        bound = self._slots.get(A.handle)
+        if bound is None or bound[1] is None:
+            A.setValuesBlockedIJV(self.indptr, self.indices, values.reshape(-1), addv=ADD,
+                                  rowmap=self.rowmap)
+            return
+        get, restore = _BAIJ_ARRAY
+        ptr = ctypes.POINTER(ctypes.c_double)()
+        handle = ctypes.c_void_p(A.handle)
+        if get(handle, ctypes.byref(ptr)) != 0:
+            raise RuntimeError("MatSeqBAIJGetArray failed")
+        try:
+            _add_blocks(np.ctypeslib.as_array(ptr, shape=(9 * bound[2],)), bound[1],
+                        np.ascontiguousarray(values, dtype=np.float64).reshape(-1, 9))
+        finally:
+            restore(handle, ctypes.byref(ptr))
+
+
+@numba.njit(cache=True)
+def _add_blocks(array, slots, values):
+    """array[block slots[k]] += values[k] (row-major) into BAIJ's column-major blocks."""
+    for k in range(len(slots)):
+        base = 9 * slots[k]
+        for a in range(3):
+            for b in range(3):
+                array[base + 3 * b + a] += values[k, 3 * a + b]

@@ -12,8 +12,9 @@ the grid as
 
 for the nodes i, j of the vertices' cells. Per element the nodes of its vertices are merged
 first (a triangle inside one hex touches 8 × 8 node pairs, not 9 × 64), with merged weights
-G_a,i. A Jacobian update is then one compiled sparse product S·H, built once, and one
-``setValuesBlockedIJV`` call with global indices:
+G_a,i. A Jacobian update is then one compiled sparse product S·H, built once, and the blocks
+added to the matrix (:class:`muscle_fenics.core.petsc.BlockPattern`: in place in a serial
+BAIJ matrix, by one ``setValuesBlockedIJV`` call with global indices under MPI):
 
 - general elements (triangles): H_aj = Σ_b K_ab G_b,j per element first ("folded"), then
   block(i, j) = Σ_a G_a,i H_aj — m·k² weights per element instead of m²·k²;
@@ -45,7 +46,7 @@ import numpy as np
 import scipy.sparse
 from mpi4py import MPI
 
-from muscle_fenics.core.petsc import ADD
+from muscle_fenics.core.petsc import BlockPattern
 from muscle_fenics.core.state import StepState
 from muscle_fenics.embedded.embedding import Embedding, csr_gather
 
@@ -128,7 +129,7 @@ def _fold(mine, starts, counts, G, K):
 class JacobianMap:
     """Where an embedded model's element tangents go in the global matrix: ``S`` maps the
     element blocks to the unique upper (or all) node pairs (rows, cols); ``indptr``,
-    ``indices``, ``rowmap``: the CSR pattern handed to PETSc's setValuesBlockedIJV; ``src``,
+    ``pattern``: those pairs as the blocks added to the matrix (:class:`BlockPattern`); ``src``,
     ``transposed``: each stored block's source pair and whether it is mirrored; ``mask``:
     zero where a row or column is Dirichlet-constrained; ``fold``: the merged-node weights of
     the folded path (None: direct)."""
@@ -136,9 +137,7 @@ class JacobianMap:
     S: typing.Any
     rows: np.ndarray
     cols: np.ndarray
-    rowmap: np.ndarray
-    indptr: np.ndarray
-    indices: np.ndarray
+    pattern: BlockPattern
     mask: np.ndarray
     src: np.ndarray
     transposed: np.ndarray
@@ -307,8 +306,8 @@ class EmbeddedElements:
         row_ids, ncol = np.unique(urows, return_counts=True)
         indptr = np.concatenate([[0], np.cumsum(ncol)]).astype(np.int32)
         self._jacobian_map = JacobianMap(
-            S=S, rows=urows, cols=ucols, rowmap=row_ids.astype(np.int32), indptr=indptr,
-            indices=ucols.astype(np.int32), mask=np.ones((len(unique), 9)),
+            S=S, rows=urows, cols=ucols, pattern=BlockPattern(row_ids, indptr, ucols, urows, ucols),
+            mask=np.ones((len(unique), 9)),
             src=src.astype(np.int64), transposed=transposed,
             fold=(mine, starts.astype(np.int64), counts.astype(np.int64),
                   np.ascontiguousarray(G)) if folded else None)
@@ -331,9 +330,12 @@ class EmbeddedElements:
             K = _fold(*m.fold, K.reshape(len(self.elements), self.elements.shape[1], -1, 9))
         upper = _block_values(S.indptr, S.indices, S.data, K.reshape(-1, 9))
         values = _mirror(upper, m.src, m.transposed, m.mask)
-        # petsc4py's blocked IJV takes each 3×3 block's values contiguously (row-major)
-        A.setValuesBlockedIJV(m.indptr, m.indices, values.reshape(-1),
-                              addv=ADD, rowmap=m.rowmap)
+        m.pattern.add(A, values)  # each 3×3 block's values row-major
+
+    def bind_matrix(self, A) -> None:
+        """Let the blocks go straight into A's value array from now on (A assembled with its
+        final pattern; :meth:`BlockPattern.bind`)."""
+        self._map().pattern.bind(A)
 
 
 class EmbeddedTerm:
@@ -363,6 +365,9 @@ class EmbeddedTerm:
 
     def node_pairs(self):
         return self.elements.node_pairs()
+
+    def bind_matrix(self, A) -> None:
+        self.elements.bind_matrix(A)
 
     def set_dirichlet_mask(self, constrained):
         self.elements.set_dirichlet_mask(constrained)

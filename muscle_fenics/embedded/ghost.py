@@ -69,8 +69,9 @@ class GhostPenalty:
         self._blocks = self._node_pairs()
 
     def _node_pairs(self):
-        """(row, column) global node indices of G's nonzero 3×3 blocks; keeps G as block CSR
-        (``setValuesBlockedIJV`` takes each block's 9 values row-major, see petsc.py)."""
+        """(row, column) global node indices of G's nonzero 3×3 blocks; keeps G as the
+        blocks added to the Jacobian (:class:`muscle_fenics.core.petsc.BlockPattern`, each
+        block's 9 values row-major)."""
         ai, aj, av = self.G.getValuesCSR()
         r0 = self.G.getOwnershipRange()[0]
         rows = np.repeat(np.arange(len(ai) - 1), np.diff(ai)) + r0
@@ -85,8 +86,9 @@ class GhostPenalty:
         n_col = self.G.getSize()[1] // 3
         brow, bcol = blocks // n_col, blocks % n_col
         row_ids, counts = np.unique(brow, return_counts=True)
-        self._ijv = (np.concatenate([[0], np.cumsum(counts)]).astype(np.int32),
-                     bcol.astype(np.int32), values, row_ids.astype(np.int32))
+        indptr = np.concatenate([[0], np.cumsum(counts)])
+        self._pattern = mp.BlockPattern(row_ids, indptr, bcol, brow, bcol)
+        self._values = values
         return brow, bcol
 
     def node_pairs(self):
@@ -112,8 +114,10 @@ class GhostPenalty:
         b_local[:n] += self._y.array
 
     def add_jacobian(self, A, state: StepState) -> None:
-        indptr, indices, values, rowmap = self._ijv
-        A.setValuesBlockedIJV(indptr, indices, values.reshape(-1), addv=mp.ADD, rowmap=rowmap)
+        self._pattern.add(A, self._values)
+
+    def bind_matrix(self, A) -> None:
+        self._pattern.bind(A)
 
 
 def on_discretisation(disc, shear_modulus: float, scale: float, full: float = FULL,

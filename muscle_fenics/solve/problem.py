@@ -389,6 +389,10 @@ class Problem:
         t = self.clock(name, t)
         A.setDiagonal(self._diagonal(), addv=mp.ADD)
         A.assemble()
+        for term in self.tangent_terms:  # A's pattern is final: blocks in place from now on
+            bind = getattr(term, "bind_matrix", None)
+            if bind is not None:
+                bind(A)
         self.clock("inertia" if self.mass is not None else name, t)
 
     def internal_force(self) -> np.ndarray:
