@@ -422,8 +422,9 @@ class BlockPattern:
     block row-major.
 
     :meth:`add` inserts them with ``MatSetValuesBlocked`` (ADD), which searches every block's
-    column in its row: ≈ 150 ns a block, 9 ms per Jacobian for the 62 000 embedded blocks of
-    the shipped pennate scene (72 serendipity hexes). Once :meth:`bind` has seen a sequential
+    column in its row: ≈ 80 ns a block, 9.2 ms per Jacobian for the 62 000 embedded and 50 000
+    ghost-penalty blocks of the shipped pennate scene (72 serendipity hexes; a compiled loop
+    over the slots: 1.8 ms, docs/findings.md). Once :meth:`bind` has seen a sequential
     BAIJ matrix assembled (its pattern final: the embedded pairs are part of it from the
     start, :func:`create_extended_matrix`), the blocks' slots in its value array are known and
     :meth:`add` writes there in place (BAIJ stores a block column-major). Under MPI the rows
