@@ -1,13 +1,15 @@
-"""Real-time benchmark: ``muscle-fenics run --realtime`` for 10 s of simulated time.
+"""Real-time benchmark: ``muscle-fenics run --realtime`` for 1.995 s of simulated time.
 
-    python benchmarks/realtime.py --out benchmarks/results [--t-end 10]
+    python benchmarks/realtime.py --out benchmarks/results [--t-end 1.995]
 
 Cases (each its own process, fields off): the coarse parallel scene (5 ms steps, the EMG
 burst file), and the same scene driven by the raw EMG record through the causal chain
 (``[activation.emg]`` of demos/scenes/emg_bipennate.toml, replayed sample by sample), and the
 coarse bipennate EMG scene. Recorded: the real-time factor (simulated / wall time), the median
 and worst lag of a step's result behind the wall clock, whether it kept real time (worst lag
-under one step). Writes ``realtime.json`` and ``realtime.md``.
+under one step). The raw EMG record covers [0, 1.9995] s, and a record that does not cover
+the run is refused: the default t_end is the last 5 ms step inside it. Writes
+``realtime.json`` and ``realtime.md``.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ CASES = [
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
-    parser.add_argument("--t-end", type=float, default=10.0)
+    parser.add_argument("--t-end", type=float, default=1.995)
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     results = []
