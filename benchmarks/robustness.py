@@ -384,9 +384,15 @@ def run_case(case: Case) -> Outcome:
         return Outcome(case.name, False, proc.returncode, seconds, "unexpected exit code", line)
 
 
-COARSE = ["--set", "grid.cells=18", "--set", "grid.degree=1", "--set", "grid.element=lagrange"]
-"""The coarse bipennate run: the paper's 20 trilinear hexes (the scene ships quadratic ones)."""
-INTERRUPT_ARGS = [*COARSE, "--set", "solver.t_end=3.0", "--set", "solver.dt=0.005",
+def _coarse() -> list[str]:
+    """The coarse bipennate run's ``--set`` pairs: the paper's 20 trilinear hexes (the scene
+    ships quadratic ones)."""
+    from muscle_fenics.apps.bench import TRILINEAR_20
+
+    return [a for s in TRILINEAR_20 for a in ("--set", s)]
+
+
+INTERRUPT_ARGS = ["--set", "solver.t_end=3.0", "--set", "solver.dt=0.005",
                   "--set", "output.checkpoint_every=25", "--set", "output.fields_every=5"]
 
 
@@ -395,7 +401,7 @@ def interrupt_campaign(n: int, rng) -> list[dict]:
 
     scene = str(SCENES / "bipennate.toml")
     with tempfile.TemporaryDirectory() as tmp:  # the uninterrupted run: only its forces
-        subprocess.run(_cli("run", scene, "--quiet", "--out", tmp, *INTERRUPT_ARGS),
+        subprocess.run(_cli("run", scene, "--quiet", "--out", tmp, *_coarse(), *INTERRUPT_ARGS),
                        env=_env(), check=True, capture_output=True)
         reference = np.loadtxt(Path(tmp) / "forces.csv", delimiter=",", skiprows=1)
     scale = float(np.max(np.abs(reference[:, 2])))
@@ -407,7 +413,7 @@ def interrupt_campaign(n: int, rng) -> list[dict]:
         with tempfile.TemporaryDirectory() as tmp:
             d = Path(tmp) / "run"
             proc = subprocess.Popen(_cli("run", scene, "--quiet", "--out", str(d),
-                                         *INTERRUPT_ARGS), env=_env(),
+                                         *_coarse(), *INTERRUPT_ARGS), env=_env(),
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             time.sleep(delay)
             proc.send_signal(sig)
@@ -449,7 +455,7 @@ def interrupt_campaign(n: int, rng) -> list[dict]:
                 row["resumed"] = can_resume
                 if can_resume:
                     res = subprocess.run(_cli("run", scene, "--quiet", "--out", str(d),
-                                              "--resume", *INTERRUPT_ARGS), env=_env(),
+                                              "--resume", *_coarse(), *INTERRUPT_ARGS), env=_env(),
                                          capture_output=True, text=True, timeout=LIMIT_S)
                     if res.returncode != 0:
                         problems.append(f"resume exit {res.returncode}: {res.stderr[-200:]}")
@@ -474,7 +480,7 @@ def checkpoint_cost(repeats: int) -> dict:
     for _ in range(repeats):
         for every in (0, 100):
             with tempfile.TemporaryDirectory() as tmp:
-                subprocess.run(_cli("run", scene, "--quiet", "--out", tmp, *COARSE,
+                subprocess.run(_cli("run", scene, "--quiet", "--out", tmp, *_coarse(),
                                     "--set", "solver.t_end=5.0", "--set", "solver.dt=0.005",
                                     "--set", "output.fields_every=0", "--set",
                                     f"output.checkpoint_every={every}"),

@@ -29,10 +29,15 @@ DEFAULT = ("parallel", "pennate", "bipennate", "emg_bipennate")
 def one(name: str) -> dict:
     """Run ``name`` as shipped (no outputs written) in this process."""
     from muscle_fenics.apps.bench import run_scene
+    from muscle_fenics.config.scene import load_scene
+    from muscle_fenics.core.options import HexElement
 
+    grid = load_scene(SCENES / f"{name}.toml").grid
+    element = ("trilinear" if grid.degree == 1 else grid.element.value
+               if grid.element == HexElement.SERENDIPITY else "triquadratic")
     r = run_scene(SCENES / f"{name}.toml", ["output.fields_every=0"])
     steps = round(float(r["times"][-1]) / r["dt_s"]) if r["times"] else 0
-    return {"scene": name, "status": r["status"], "message": r["message"],
+    return {"scene": name, "element": element, "status": r["status"], "message": r["message"],
             "scheme": r["scheme"], "dt_s": r["dt_s"], "n_cells": r["n_cells"],
             "n_dofs": r["n_dofs"], "steps": steps, "substeps": len(r["times"]),
             "steps_per_s": r["steps_per_s"], "newton": r["newton"], "peak_N": r["peak_N"],
@@ -45,14 +50,6 @@ def _in_subprocess(name: str) -> dict:
     if proc.returncode != 0:
         return {"scene": name, "status": "crashed", "message": proc.stderr[-500:]}
     return json.loads(proc.stdout.strip().splitlines()[-1])
-
-
-def _element(name: str) -> str:
-    from muscle_fenics.config.scene import load_scene
-
-    g = load_scene(SCENES / f"{name}.toml").grid
-    return "trilinear" if g.degree == 1 else (
-        "serendipity" if g.element.value == "serendipity" else "triquadratic")
 
 
 def table(rows: list[dict]) -> str:
@@ -89,7 +86,6 @@ def main() -> None:
         if ok:
             row["steps_per_s_runs"] = [r["steps_per_s"] for r in ok]
             row["steps_per_s"] = statistics.median(row["steps_per_s_runs"])
-        row["element"] = _element(name)
         rows.append(row)
         print(table([row]).splitlines()[-1], flush=True)
     args.out.mkdir(parents=True, exist_ok=True)

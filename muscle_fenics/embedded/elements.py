@@ -128,15 +128,13 @@ def _fold(mine, starts, counts, G, K):
 @dataclass(slots=True)
 class JacobianMap:
     """Where an embedded model's element tangents go in the global matrix: ``S`` maps the
-    element blocks to the unique upper (or all) node pairs (rows, cols); ``indptr``,
-    ``pattern``: those pairs as the blocks added to the matrix (:class:`BlockPattern`); ``src``,
+    element blocks to the unique upper (or all) node pairs; ``pattern``: the node pairs of
+    every block added to the matrix (:class:`BlockPattern`: ``rows``, ``cols``); ``src``,
     ``transposed``: each stored block's source pair and whether it is mirrored; ``mask``:
     zero where a row or column is Dirichlet-constrained; ``fold``: the merged-node weights of
     the folded path (None: direct)."""
 
     S: typing.Any
-    rows: np.ndarray
-    cols: np.ndarray
     pattern: BlockPattern
     mask: np.ndarray
     src: np.ndarray
@@ -238,8 +236,8 @@ class EmbeddedElements:
     # ------------------------------------------------------------------ Jacobian
     def node_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) global node indices of every block this rank writes."""
-        m = self._map()
-        return m.rows, m.cols
+        p = self._map().pattern
+        return p.rows, p.cols
 
     def _map(self):
         if self._jacobian_map is not None:
@@ -306,7 +304,7 @@ class EmbeddedElements:
         row_ids, ncol = np.unique(urows, return_counts=True)
         indptr = np.concatenate([[0], np.cumsum(ncol)]).astype(np.int32)
         self._jacobian_map = JacobianMap(
-            S=S, rows=urows, cols=ucols, pattern=BlockPattern(row_ids, indptr, ucols, urows, ucols),
+            S=S, pattern=BlockPattern(row_ids, indptr, ucols, urows, ucols),
             mask=np.ones((len(unique), 9)),
             src=src.astype(np.int64), transposed=transposed,
             fold=(mine, starts.astype(np.int64), counts.astype(np.int64),
@@ -316,8 +314,8 @@ class EmbeddedElements:
     def set_dirichlet_mask(self, constrained_global: typing.Callable[[np.ndarray], np.ndarray]):
         """Zero rows/columns of constrained dofs: ``constrained_global(nodes)`` -> (n, 3) bool."""
         m = self._map()
-        rc = constrained_global(m.rows)
-        cc = constrained_global(m.cols)
+        rc = constrained_global(m.pattern.rows)
+        cc = constrained_global(m.pattern.cols)
         m.mask = ((~rc)[:, :, None] * (~cc)[:, None, :]).reshape(-1, 9).astype(np.float64)
 
     def add_tangents(self, A, K: np.ndarray) -> None:

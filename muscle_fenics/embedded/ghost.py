@@ -66,12 +66,12 @@ class GhostPenalty:
         self._y = self.G.createVecLeft()
         self._mask = None
         self._n_owned = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
-        self._blocks = self._node_pairs()
+        self._keep_blocks()
 
-    def _node_pairs(self):
-        """(row, column) global node indices of G's nonzero 3×3 blocks; keeps G as the
-        blocks added to the Jacobian (:class:`muscle_fenics.core.petsc.BlockPattern`, each
-        block's 9 values row-major)."""
+    def _keep_blocks(self):
+        """Keep G's nonzero 3×3 blocks as the blocks added to the Jacobian
+        (:class:`muscle_fenics.core.petsc.BlockPattern`, global node indices) and their values
+        (each block's 9 row-major)."""
         ai, aj, av = self.G.getValuesCSR()
         r0 = self.G.getOwnershipRange()[0]
         rows = np.repeat(np.arange(len(ai) - 1), np.diff(ai)) + r0
@@ -89,10 +89,9 @@ class GhostPenalty:
         indptr = np.concatenate([[0], np.cumsum(counts)])
         self._pattern = mp.BlockPattern(row_ids, indptr, bcol, brow, bcol)
         self._values = values
-        return brow, bcol
 
     def node_pairs(self):
-        return self._blocks
+        return self._pattern.rows, self._pattern.cols
 
     def set_dirichlet_mask(self, constrained_global) -> None:
         """Rows and columns of Dirichlet dofs are zeroed (the stepper puts 1 on their
@@ -104,7 +103,7 @@ class GhostPenalty:
         if np.any(mask):
             self._mask = np.flatnonzero(mask).astype(np.int32) + r0
             self.G.zeroRowsColumns(self._mask, diag=0.0)
-            self._blocks = self._node_pairs()
+            self._keep_blocks()
 
     def add_residual(self, b_local: np.ndarray, state: StepState) -> None:
         """b += G u on the owned entries."""

@@ -62,8 +62,10 @@ class ResidualTerm(typing.Protocol):
 @typing.runtime_checkable
 class TangentTerm(typing.Protocol):
     """A residual term with a tangent: the global node pairs its Jacobian blocks touch (to
-    extend the sparsity pattern once), the Dirichlet mask of its rows and columns, and
-    ``add_jacobian`` (global indices, ADD; the problem assembles A afterwards)."""
+    extend the sparsity pattern once), the Dirichlet mask of its rows and columns,
+    ``add_jacobian`` (global indices, ADD; the problem assembles A afterwards) and
+    ``bind_matrix`` (A assembled with its final pattern: the term may write its blocks in place
+    from then on, :class:`muscle_fenics.core.petsc.BlockPattern`)."""
 
     name: str
 
@@ -75,6 +77,8 @@ class TangentTerm(typing.Protocol):
                            ) -> None: ...
 
     def add_jacobian(self, A, state: StepState) -> None: ...
+
+    def bind_matrix(self, A) -> None: ...
 
 
 @typing.runtime_checkable
@@ -390,9 +394,7 @@ class Problem:
         A.setDiagonal(self._diagonal(), addv=mp.ADD)
         A.assemble()
         for term in self.tangent_terms:  # A's pattern is final: blocks in place from now on
-            bind = getattr(term, "bind_matrix", None)
-            if bind is not None:
-                bind(A)
+            term.bind_matrix(A)
         self.clock("inertia" if self.mass is not None else name, t)
 
     def internal_force(self) -> np.ndarray:

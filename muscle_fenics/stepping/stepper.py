@@ -24,15 +24,14 @@ where the linearisation holds (with K/μ ≈ 1e4 a sound step may still raise th
 by up to ≈2×, measured on the demo); with ``newton_fallback`` the rejected step is then solved
 by Newton with the models' exact laws, first from ``newton``'s predictor and, if that
 fails, from u_n as the step itself. From the predictor the fallback needs fewer iterations
-than from u_n (fibers at rest rate, the volumetric term's linearisation defect), e.g.
-through the relaxation after an EMG burst: the shipped pennate scene on 70–81 serendipity
-hexes took 427 instead of 1 587 Newton iterations and no Δt cut-back
-instead of 40 (4.3× the step rate); but the predictor carries the linearized scheme's
-velocities, and from it alone the fallback failed on some steps of the paper-density pennate
-656-hex grid (17 cut-backs), where the retry from u_n completes every step
-(docs/findings.md "The linearized scheme's fallback"). A failed step is retried
-with Δt halved, up to ``max_cutbacks`` times, after which :class:`StepFailure` is raised and
-the state is that of the last accepted step.
+than from u_n (fibers at rest rate, the volumetric term's linearisation defect), e.g. through
+the relaxation after an EMG burst: the shipped pennate scene on 70–81 serendipity hexes took
+427 instead of 1 587 Newton iterations and no Δt cut-back instead of 40 (4.3× the step
+rate); but the predictor carries the linearized scheme's velocities, and from it alone the
+fallback failed on some steps of the paper-density pennate 656-hex grid (17 cut-backs), where
+the retry from u_n completes every step (docs/findings.md "The linearized scheme's
+fallback"). A failed step is retried with Δt halved, up to ``max_cutbacks`` times, after
+which :class:`StepFailure` is raised and the state is that of the last accepted step.
 """
 
 from __future__ import annotations
