@@ -115,6 +115,34 @@ def test_the_line_search_is_a_scene_choice(tmp_out):
     assert "type: cp" in view.read_text()
 
 
+def test_the_first_step_from_rest_takes_the_critical_point_search(tmp_out):
+    """The first step from rest (the predictor is u_n) is solved with the critical-point line
+    search, later steps backtrack: the forces equal those of backtracking throughout (a scene's
+    explicit ``bt``), the first step takes fewer Newton iterations, the solver is left with bt."""
+    sets = [*TRILINEAR_20, "solver.t_end=0.015"]
+    bt, _, _ = _forces("pennate.toml", [*sets, 'solver.petsc={snes_linesearch_type="bt"}'],
+                       tmp_out / "bt")
+    rest, _, sim = _forces("pennate.toml", sets, tmp_out / "rest")
+    assert np.max(np.abs(rest - bt)) <= 1e-8 * np.max(np.abs(bt))
+    its = {}
+    if MPI.COMM_WORLD.rank == 0:
+        for name in ("bt", "rest"):
+            its[name] = np.loadtxt(tmp_out / name / "forces.csv", delimiter=",",
+                                   skiprows=1)[:, 4]
+    its = MPI.COMM_WORLD.bcast(its, root=0)
+    assert its["rest"][0] < its["bt"][0]
+    assert np.array_equal(its["rest"][1:], its["bt"][1:])
+    from petsc4py import PETSc
+
+    snes = sim.stepper.solver.snes
+    view = tmp_out / "snes.txt"
+    viewer = PETSc.Viewer().createASCII(str(view), comm=snes.comm)
+    snes.view(viewer)
+    viewer.destroy()
+    MPI.COMM_WORLD.barrier()
+    assert "type: bt" in view.read_text()
+
+
 @pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("entry, why", [
     ('{snes_type="ngmres"}', "not a documented solver.petsc key"),

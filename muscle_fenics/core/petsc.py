@@ -86,6 +86,20 @@ KSP_REASONS = {
 }
 
 
+def set_line_search(snes: PETSc.SNES, kind: str) -> None:
+    """Newton's line search of ``snes`` (``newtonls``) set to ``kind``, one of
+    ``LINE_SEARCHES``, between two solves. petsc4py 3.18 has no SNESLineSearch object: the
+    type goes through the options database and ``setFromOptions``, which leaves every setting
+    without an option as it is."""
+    opts = PETSc.Options()
+    key = f"{snes.getOptionsPrefix()}snes_linesearch_type"
+    opts[key] = kind
+    try:
+        snes.setFromOptions()
+    finally:
+        del opts[key]
+
+
 def snes_reason_name(reason: int) -> str:
     return SNES_REASONS.get(reason, str(reason))
 

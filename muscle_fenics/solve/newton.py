@@ -39,6 +39,17 @@ LINE_SEARCH_TRIALS = 12
 ARMIJO = 1e-4
 """Sufficient decrease of the mixed form's line search (PETSc's bt default α)."""
 
+REST_LINE_SEARCH = "cp"
+"""The line search of a dynamic step that starts at rest (v_n = 0: the predictor is u_n, and
+the step's whole motion is one Newton problem). PETSc's critical-point search looks for the
+zero of F·δ along δ and accepts a full step that raises the residual norm, which the
+volumetric term's second-order volume change (K/μ ≈ 1e4) does at the first iterate;
+backtracking on the norm then takes λ ≈ 0.1–0.4 for many iterations. Measured on the first
+step of the verification protocol (docs/findings.md "The first step from rest"). Where it does
+not converge (measured: a sudden activation of the 12 mm bipennate reference in the
+displacement form) the step is solved again by backtracking before Δt is cut. Later steps
+keep backtracking (cp costs a second residual per iteration)."""
+
 REUSE_ABOVE = 500
 """Global dofs above which (pc_lag = 0, LU) the factorisation is reused across Newton
 iterations and steps by the rebuild rule; below, MINRES with a fresh factorisation per
@@ -66,6 +77,7 @@ class NewtonSolver:
         self.total_rebuilds = 0
         self._trial = self._trial_b = None  # the mixed line search's work vectors
         self._mixed = []  # the solvers that iterate the mixed form
+        self._backtracking = []  # the displacement form's solvers with PETSc's bt
         if pc_type in mp.AMG:
             self.A.setNearNullSpace(mp.rigid_body_nullspace(problem.V))
         inexact = self.reuse and problem.dynamic
@@ -83,6 +95,8 @@ class NewtonSolver:
             if mixed:
                 snes.setLineSearchPreCheck(self._mixed_line_search, (snes,))
                 self._mixed.append(snes)
+            elif not one_iteration and "snes_linesearch_type" not in dict(options.petsc):
+                self._backtracking.append(snes)
             return snes
 
         one = options.scheme == Scheme.LINEARIZED
@@ -146,35 +160,55 @@ class NewtonSolver:
         """The next Jacobian evaluation refreshes a kept factorisation."""
         self._force_rebuild = True
 
-    def solve(self, snes, x, predict: typing.Callable[[], None], linearized: bool) -> int:
+    def solve(self, snes, x, predict: typing.Callable[[], None], linearized: bool,
+              from_rest: bool = False) -> tuple[int, int]:
         """Solve with ``snes`` from the initial guess that ``predict()`` puts into x (updated
-        in place); returns the linear iterations. A linearized solve whose kept factorisation
-        failed is predicted and solved again with a fresh one."""
-        problem = self.problem
+        in place); returns the Newton and the linear iterations. A linearized solve whose kept
+        factorisation failed is predicted and solved again with a fresh one. ``from_rest``:
+        the step starts at rest (its predictor is u_n); the displacement form's backtracking is
+        then replaced by the critical-point line search (``REST_LINE_SEARCH``), and where that
+        does not converge the step is solved again by backtracking."""
         ksp = snes.getKSP()
+        if from_rest and any(snes is s for s in self._backtracking):
+            mp.set_line_search(snes, REST_LINE_SEARCH)
+            try:
+                lin_its = self._solve_once(snes, x, predict)
+            finally:
+                mp.set_line_search(snes, "bt")
+            its = snes.getIterationNumber()
+            if snes.getConvergedReason() > 0 and np.isfinite(x.norm()):
+                return its, lin_its
+            self._force_rebuild = True  # as the backtracking solve from rest: a fresh factor
+            lin_its += self._solve_once(snes, x, predict)
+            return its + snes.getIterationNumber(), lin_its
         lin_its = 0
         for retry in range(2 if self.reuse else 1):
-            predict()
-            charged = sum(problem.cost.values())
-            t_solve = time.perf_counter()
-            held = any(snes is m for m in self._mixed)
-            if held:  # the first residual (and its tolerance) is that of Π
-                problem.linearise_at(x)
-            problem.hold_linearisation = held
-            try:
-                snes.solve(None, x)
-            finally:
-                problem.hold_linearisation = False
-                if held:  # u_l = u_p = u again: outside a solve the residual is that of Π
-                    problem.linearise_at(x)
-            inside = sum(problem.cost.values()) - charged  # the callbacks' share
-            problem.cost["solver"] = (problem.cost.get("solver", 0.0) + time.perf_counter()
-                                      - t_solve - inside)
-            lin_its += snes.getLinearSolveIterations()
+            lin_its += self._solve_once(snes, x, predict)
             if not (linearized and self.reuse and ksp.getConvergedReason() < 0 and not retry):
                 break
             self._force_rebuild = True  # a reused factorisation did not do: a fresh one
-        return lin_its
+        return snes.getIterationNumber(), lin_its
+
+    def _solve_once(self, snes, x, predict: typing.Callable[[], None]) -> int:
+        """One SNES solve from predict()'s x; its linear iterations."""
+        problem = self.problem
+        predict()
+        charged = sum(problem.cost.values())
+        t_solve = time.perf_counter()
+        held = any(snes is m for m in self._mixed)
+        if held:  # the first residual (and its tolerance) is that of Π
+            problem.linearise_at(x)
+        problem.hold_linearisation = held
+        try:
+            snes.solve(None, x)
+        finally:
+            problem.hold_linearisation = False
+            if held:  # u_l = u_p = u again: outside a solve the residual is that of Π
+                problem.linearise_at(x)
+        inside = sum(problem.cost.values()) - charged  # the callbacks' share
+        problem.cost["solver"] = (problem.cost.get("solver", 0.0) + time.perf_counter()
+                                  - t_solve - inside)
+        return snes.getLinearSolveIterations()
 
     def warm_up(self, x) -> None:
         """Evaluate the residual and the Jacobian once at x (nothing moves)."""

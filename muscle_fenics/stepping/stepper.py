@@ -15,7 +15,9 @@ The residual M ü + C u̇ + f(u) = 0 is discretised by the step problem
   of the verification protocol it takes 152 Newton iterations instead of u_n + Δt v_n's 184
   (pennate) and 127 instead of 148 (bipennate; docs/findings.md). The first step from rest
   sets a_n = 0 (its change of velocity is an impulse where a prescribed motion starts at
-  once). ``quasistatic``'s continuation keeps its secant predictor.
+  once); Newton's line search there is the critical-point one
+  (muscle_fenics/solve/newton.REST_LINE_SEARCH), backtracking elsewhere. ``quasistatic``'s
+  continuation keeps its secant predictor.
 
 Every step's SNES and KSP reasons are checked. A ``linearized`` step is also rejected when it
 leaves a residual more than ``max_residual_growth`` (3) times the one it started from (or than
@@ -37,6 +39,7 @@ which :class:`StepFailure` is raised and the state is that of the last accepted 
 from __future__ import annotations
 
 import numpy as np
+from mpi4py import MPI
 
 from muscle_fenics.core import petsc as mp
 from muscle_fenics.core.options import Scheme, SolverOptions
@@ -213,9 +216,9 @@ class Stepper:
         ksp = snes.getKSP()
         if from_u_n is None:
             from_u_n = self.options.scheme == Scheme.LINEARIZED
-        lin_its = solver.solve(snes, self.x, lambda: self._predict(h, from_u_n), linearized)
+        its, lin_its = solver.solve(snes, self.x, lambda: self._predict(h, from_u_n),
+                                    linearized, from_rest=self._at_rest())
         reason = snes.getConvergedReason()
-        its = snes.getIterationNumber()
         if not np.isfinite(self.x.norm()):
             return Attempt(False, "the solution became NaN/inf", its, lin_its)
         if linearized:
@@ -226,6 +229,13 @@ class Stepper:
                                    f"the last linear solve: {mp.ksp_reason_name(kr)} after "
                                    f"{ksp.getIterationNumber()} iterations)"), its, lin_its)
         return Attempt(True, "", its, lin_its)
+
+    def _at_rest(self) -> bool:
+        """A dynamic step from rest: v_n = 0 and a_n = 0 on every rank (the predictor is u_n)."""
+        if not self.problem.dynamic:
+            return False
+        still = not (np.any(self.v_n.x.array) or np.any(self.a_n.x.array))
+        return self.problem.comm.allreduce(still, op=MPI.LAND)
 
     def _safeguard(self, snes, its: int, lin_its: int) -> Attempt:
         """Whether a linearized step's one iteration is accepted (see the docstring)."""
