@@ -74,6 +74,20 @@ def cli_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "muscle_fenics.apps.cli", *args]
 
 
+def serial_and_on_all_ranks(scene: Path, overrides: list[str]) -> tuple[dict, dict]:
+    """For ``parallel_only`` tests: the scene stepped in memory on this rank alone
+    (COMM_SELF: the serial run, each rank computing it) and on COMM_WORLD; the two
+    :func:`muscle_fenics.apps.bench.run_scene` results (forces over time, probes at the end).
+    No processes are started: the serial suite's mpirun-spawning comparisons cost about 4 s
+    of start-up per process."""
+    from muscle_fenics.apps.bench import run_scene
+
+    serial = run_scene(scene, overrides, MPI.COMM_SELF)
+    world = run_scene(scene, overrides, MPI.COMM_WORLD)
+    assert serial["status"] == world["status"] == "ok", (serial["message"], world["message"])
+    return serial, world
+
+
 def forces_serial_and_on_two_ranks(args: list[str], tmp_path: Path):
     """Run the CLI with ``args`` serially and under ``mpirun -n 2``; returns the two
     forces.csv arrays and the parallel run's summary."""

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import json
-import shutil
-
 import numpy as np
 import pytest
-from conftest import SCENES, cli_sets, forces_serial_and_on_two_ranks, run_rejected
+from conftest import SCENES, run_rejected, serial_and_on_all_ranks
 
 from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
@@ -178,24 +175,23 @@ def test_wire_needs_an_architecture():
         scene_from_dict({"model": {"kind": "wire"}})
 
 
-@pytest.mark.skip_in_parallel
-@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
-@pytest.mark.parametrize("arch, grid, degree, element", [
-    ("bipennate", [*TRILINEAR_20, "solver.t_end=0.05"], 1, "lagrange"),
-    ("pennate", ["solver.t_end=0.02", "grid.cells=18", "grid.element=lagrange"], 2, "lagrange"),
-    ("pennate", ["solver.t_end=0.02", "grid.cells=18"], 2, "serendipity"),  # as shipped
+@pytest.mark.parallel_only
+@pytest.mark.parametrize("arch, grid", [
+    ("bipennate", [*TRILINEAR_20, "solver.t_end=0.05"]),
+    ("pennate", ["solver.t_end=0.02", "grid.cells=18", "grid.element=lagrange"]),
+    ("pennate", ["solver.t_end=0.02", "grid.cells=18"]),  # quadratic serendipity, as shipped
 ], ids=["bipennate-trilinear", "pennate-triquadratic", "pennate-serendipity"])
-def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, degree, element, tmp_path):
-    args = ["run", str(SCENES / f"{arch}.toml"), "--quiet", *cli_sets(grid),
-            "--set", "activation.constant=0.3", "--set", "fibers.segments_per_fiber=6"]
-    s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
-    assert np.allclose(s[:, 2:4], p[:, 2:4], rtol=1e-8, atol=1e-9 * np.abs(s[:, 2]).max())
-    serial = json.loads((tmp_path / "s" / "summary.json").read_text())
-    assert summary["n_fibers"] == serial["n_fibers"] and "fibers" in summary["models"]
-    if arch == "bipennate":  # the paper's bipennate muscle has 150 fibers by definition
-        assert summary["n_fibers"] == 150
-    assert summary["displacement_degree"] == degree
-    assert summary["displacement_element"] == element
+def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid):
+    """The embedded model distributed (fibers, sheets, springs, ghost penalty) steps as on
+    one rank: forces over time and the displacement at 27 probes inside the belly."""
+    sets = [*grid, "activation.constant=0.3", "fibers.segments_per_fiber=6",
+            "solver.scheme=newton", "output.fields_every=0"]
+    s, p = serial_and_on_all_ranks(SCENES / f"{arch}.toml", sets)
+    assert len(s["forces"]) == len(p["forces"])
+    f = np.abs(s["forces"]).max()
+    assert np.allclose(s["forces"], p["forces"], rtol=1e-8, atol=1e-9 * f)
+    assert np.allclose(s["probes"], p["probes"], rtol=0, atol=1e-12)
+    assert s["F0_N"] == p["F0_N"] and s["n_dofs"] == p["n_dofs"] and "fibers" in p["models"]
 
 
 # the schemes' physics, one rank (on two: test_fibers_on_two_ranks_give_the_serial_forces)

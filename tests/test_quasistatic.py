@@ -4,11 +4,9 @@ settles to, sub-steps reported, bad patches rejected, 2 ranks equal serial."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
-from conftest import SCENES, forces_serial_and_on_two_ranks, run_rejected
+from conftest import SCENES, run_rejected, serial_and_on_all_ranks
 
 from muscle_fenics.apps.bench import TRILINEAR_20
 from muscle_fenics.apps.simulation import build
@@ -82,15 +80,13 @@ def test_bad_patch_is_one_clear_line(override, key, tmp_path, capsys):
     assert key in err and err.count("\n") == 1, err
 
 
-@pytest.mark.skip_in_parallel
-def test_quasistatic_patch_on_two_ranks_equals_serial(tmp_path):
-    scene = str(SCENES / "parallel.toml")
-    args = ["run", scene, "--quiet", "--set", "solver.scheme=quasistatic", "--set",
-            "solver.dt=1.0", "--set", "solver.t_end=3.0", "--set", "boundary.ramp_start=1.0",
-            "--set", "activation.constant=0.7", "--set", PATCH, "--set",
+@pytest.mark.parallel_only
+def test_quasistatic_patch_on_two_ranks_equals_serial():
+    """The quasi-static continuation distributed takes the serial sub-steps to the serial
+    forces."""
+    sets = ["solver.scheme=quasistatic", "solver.dt=1.0", "solver.t_end=3.0",
+            "boundary.ramp_start=1.0", "activation.constant=0.7", PATCH,
             "output.fields_every=0"]
-    s, p, summary = forces_serial_and_on_two_ranks(args, tmp_path)
-    assert summary["n_ranks"] == 2
-    assert np.allclose(s[:, 2], p[:, 2], rtol=1e-7)
-    assert np.array_equal(s[:, -1], p[:, -1])  # the same sub-steps
-    assert json.loads((tmp_path / "s" / "summary.json").read_text())["status"] == "ok"
+    s, p = serial_and_on_all_ranks(SCENES / "parallel.toml", sets)
+    assert np.array_equal(s["times"], p["times"])  # the same sub-steps
+    assert np.allclose(s["forces"], p["forces"], rtol=1e-7)
