@@ -102,6 +102,17 @@ class PressureUpdate(str, enum.Enum):
     DISPLACEMENT = "displacement"
 
 
+DYNAMIC_ATOL = 1e-6
+"""Newton's default absolute tolerance in the dynamic schemes, N: 1 µN, 10⁻⁸ of the shipped
+muscles' forces (48–160 N). A dynamic step's tangent holds M/Δt², so 1 µN leaves ≲ 10⁻¹² m.
+Measured on the verification protocol against 10⁻⁹ N: Newton iterations parallel 90 → 69,
+pennate 124 → 96, bipennate 116 → 86 (40 steps), the forces moved by ≤ 1.0·10⁻⁹ of the peak
+and the 27 probes by ≤ 6·10⁻¹³ m (docs/findings.md "Newton's tolerance")."""
+QUASISTATIC_ATOL = 1e-9
+"""Newton's default absolute tolerance of ``quasistatic``, N: an equilibrium reached in one step
+is checked against closed forms at 10⁻⁸ of loads of a few N."""
+
+
 class Preconditioner(str, enum.Enum):
     """Preconditioner of the MINRES solves (symmetric ones only: MINRES needs an SPD one).
 
@@ -309,7 +320,9 @@ class SolverOptions:
                                  between(1, 1000))
     newton_rtol: float = setting(1e-9, "Newton relative residual tolerance (of the step's "
                                  "first residual)", positive)
-    newton_atol: float = setting(1e-9, "Newton absolute residual tolerance, N", positive)
+    newton_atol: float | None = setting(
+        None, "Newton absolute residual tolerance, N (default: 1e-6 for newton and the "
+        "linearized scheme's fallback, 1e-9 for quasistatic)", positive)
     max_cutbacks: int = setting(6, "times a failed step is retried with dt halved",
                                 between(0, 50))
     rayleigh_mass: float = setting(0.0, "Rayleigh damping α (C = αM + βK), 1/s", non_negative)
@@ -332,6 +345,14 @@ class SolverOptions:
         if self.pc != Preconditioner.AUTO:
             return self.pc.value
         return "lu"
+
+    @property
+    def absolute_tolerance(self) -> float:
+        """Newton's absolute residual tolerance (N): ``newton_atol``, or by the scheme
+        (``DYNAMIC_ATOL``, ``QUASISTATIC_ATOL``)."""
+        if self.newton_atol is not None:
+            return self.newton_atol
+        return QUASISTATIC_ATOL if self.scheme == Scheme.QUASISTATIC else DYNAMIC_ATOL
 
 
 class Prealign(str, enum.Enum):

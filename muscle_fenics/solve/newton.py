@@ -87,7 +87,7 @@ class NewtonSolver:
                 and "snes_linesearch_type" not in dict(options.petsc)
             snes = mp.make_snes(
                 problem.comm, one_iteration, options.newton_max_it, options.newton_rtol,
-                options.newton_atol, options.pc_type, options.ksp_max_it,
+                options.absolute_tolerance, options.pc_type, options.ksp_max_it,
                 options.newton_forcing if inexact and not one_iteration else options.ksp_rtol,
                 n_dofs, lag, self.reuse, options.petsc, "basic" if mixed else "bt")
             snes.setFunction(self._F, problem.b)

@@ -21,7 +21,7 @@ The residual M ü + C u̇ + f(u) = 0 is discretised by the step problem
 
 Every step's SNES and KSP reasons are checked. A ``linearized`` step is also rejected when it
 leaves a residual more than ``max_residual_growth`` (3) times the one it started from (or than
-1000 × ``newton_atol``, whichever is larger): the one Newton step has then left the region
+``SAFEGUARD_FLOOR``, 1 µN, whichever is larger): the one Newton step has then left the region
 where the linearisation holds (with K/μ ≈ 1e4 a sound step may still raise the residual norm
 by up to ≈2×, measured on the demo); with ``newton_fallback`` the rejected step is then solved
 by Newton with the models' exact laws, first from ``newton``'s predictor and, if that
@@ -48,10 +48,10 @@ from muscle_fenics.solve.problem import Physics, Problem, ReportingTerm
 from muscle_fenics.stepping.continuation import Continuation
 from muscle_fenics.stepping.report import Attempt, StepFailure, StepReport
 
-SAFEGUARD_FLOOR = 1e3
-"""Residuals below this many times ``newton_atol`` (1 µN by default) are not held against a
-linearized step: near an equilibrium the one iteration's remainder may exceed a residual that
-was already at round-off level (measured: 0.8 → 3 nN on the parallel muscle at rest)."""
+SAFEGUARD_FLOOR = 1e-6
+"""Residuals below this (N) are not held against a linearized step: near an equilibrium the one
+iteration's remainder may exceed a residual that was already at round-off level (measured:
+0.8 → 3 nN on the parallel muscle at rest)."""
 
 
 class Stepper:
@@ -256,8 +256,7 @@ class Stepper:
             after = problem.residual_norms[-1]
             if not np.isfinite(after):
                 return Attempt(False, "the residual became NaN/inf", its, lin_its)
-            floor = SAFEGUARD_FLOOR * self.options.newton_atol
-            if after > growth * max(before, floor):
+            if after > growth * max(before, SAFEGUARD_FLOOR):
                 return Attempt(False, (f"the linearized step increased the residual "
                                        f"({before:.3g} -> {after:.3g} N)"), its, lin_its)
         return Attempt(True, "", max(its, 1), lin_its)
