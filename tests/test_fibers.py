@@ -176,12 +176,12 @@ def test_wire_needs_an_architecture():
 
 
 @pytest.mark.parallel_only
-@pytest.mark.parametrize("arch, grid", [
-    ("bipennate", [*TRILINEAR_20, "solver.t_end=0.05"]),
-    ("pennate", ["solver.t_end=0.02", "grid.cells=18", "grid.element=lagrange"]),
-    ("pennate", ["solver.t_end=0.02", "grid.cells=18"]),  # quadratic serendipity, as shipped
+@pytest.mark.parametrize("arch, grid, degree, element", [
+    ("bipennate", [*TRILINEAR_20, "solver.t_end=0.05"], 1, "lagrange"),
+    ("pennate", ["solver.t_end=0.02", "grid.cells=18", "grid.element=lagrange"], 2, "lagrange"),
+    ("pennate", ["solver.t_end=0.02", "grid.cells=18"], 2, "serendipity"),  # as shipped
 ], ids=["bipennate-trilinear", "pennate-triquadratic", "pennate-serendipity"])
-def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid):
+def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid, degree, element):
     """The embedded model distributed (fibers, sheets, springs, ghost penalty) steps as on
     one rank: forces over time and the displacement at 27 probes inside the belly."""
     sets = [*grid, "activation.constant=0.3", "fibers.segments_per_fiber=6",
@@ -192,6 +192,11 @@ def test_fibers_on_two_ranks_give_the_serial_forces(arch, grid):
     assert np.allclose(s["forces"], p["forces"], rtol=1e-8, atol=1e-9 * f)
     assert np.allclose(s["probes"], p["probes"], rtol=0, atol=1e-12)
     assert s["F0_N"] == p["F0_N"] and s["n_dofs"] == p["n_dofs"] and "fibers" in p["models"]
+    assert s["n_fibers"] == p["n_fibers"]
+    if arch == "bipennate":  # the paper's bipennate muscle has 150 fibers by definition
+        assert p["n_fibers"] == 150
+    assert p["displacement_degree"] == degree
+    assert p["displacement_element"] == element
 
 
 # the schemes' physics, one rank (on two: test_fibers_on_two_ranks_give_the_serial_forces)

@@ -88,5 +88,6 @@ def test_quasistatic_patch_on_two_ranks_equals_serial():
             "boundary.ramp_start=1.0", "activation.constant=0.7", PATCH,
             "output.fields_every=0"]
     s, p = serial_and_on_all_ranks(SCENES / "parallel.toml", sets)
-    assert np.array_equal(s["times"], p["times"])  # the same sub-steps
+    assert np.array_equal(s["times"], p["times"])
+    assert s["substeps_per_step"] == p["substeps_per_step"]  # the same sub-steps
     assert np.allclose(s["forces"], p["forces"], rtol=1e-7)

@@ -93,13 +93,18 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     held = held_state(sim)
     held["insertion_force_N"] = None if insertion is None else [float(f) for f in insertion]
     u = probe(sim.u, probe_points(sim.muscle.morph))
+    setup = sim.grid_setup()
     return {"status": status, "message": message, "scheme": plan.solver.scheme.value,
             "dt_s": plan.dt, "n_cells": sim.disc.summary.n_cells,
             "n_dofs": sim.n_dofs, "setup_s": setup,
             "ms_per_step": 1e3 * wall / n, "steps_per_s": n / wall, "times": times,
             "forces": forces, "peak_N": float(np.max(np.abs(forces), initial=0.0)),
             "probes": u.tolist(),
+            "displacement_degree": setup.displacement_degree,
+            "displacement_element": setup.displacement_element,
+            "n_fibers": sim.muscle.fibers.n_fibers if sim.muscle.fibers else 0,
             "newton": sim.stepper.total_newton, "newton_per_step": iterations,
+            "substeps_per_step": record.substeps,
             "rebuilds": sim.stepper.solver.total_rebuilds,
             "F0_N": sim.muscle.fibers.F0 if sim.muscle.fibers else 0.0,
             "models": sim.models, "cost_ms_per_step": sim.stepper.cost_per_step(len(times)),
@@ -108,15 +113,17 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
 
 class _InMemory(Observer):
     """The tendon force over time in memory: the insertion's x force per accepted sub-step
-    (positive in tension), the Newton iterations per grid step, the last force vector."""
+    (positive in tension), the Newton iterations and the continuation's sub-steps per grid
+    step, the last force vector."""
 
     def __init__(self, end_force_vectors):
         self.end_force_vectors = end_force_vectors
-        self.times, self.forces, self.iterations = [], [], []
+        self.times, self.forces, self.iterations, self.substeps = [], [], [], []
         self.insertion = None
 
     def after(self, k, t1, reports):
         self.iterations.append(sum(rep.newton_iterations for rep in reports))
+        self.substeps.append(sum(rep.substeps for rep in reports))
         for rep in reports:
             self.times.append(rep.t)
             self.insertion = self.end_force_vectors(rep.internal_force, rep.u)["insertion"]

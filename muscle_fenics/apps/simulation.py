@@ -169,7 +169,7 @@ class Simulation:
             steps_per_s=done / wall if wall > 0 else 0.0,
             newton_iterations=st.total_newton, ksp_iterations=st.total_ksp,
             final_tendon_force_N=log.final, peak_tendon_force_N=log.peak,
-            parts=(self._setup(), FiberSummary.of(self.muscle.fibers, n_segments), stats),
+            parts=(self.grid_setup(), FiberSummary.of(self.muscle.fibers, n_segments), stats),
             pacing=None if pacer is None else pacer.report(
                 float(times[min(log.rows, n_target)]), p.dt,
                 log.rows / wall if wall > 0 else 0.0),
@@ -224,7 +224,8 @@ class Simulation:
                                      comm.size, p.digest, feed is not None or realtime))
         return observers, log, pacer
 
-    def _setup(self) -> GridSetup:
+    def grid_setup(self) -> GridSetup:
+        """The summary's set-up part (ranks, scheme, element, grid, volumes)."""
         p, s = self.plan, self.disc.summary
         return GridSetup(
             n_ranks=self.comm.size, scheme=p.solver.scheme.value, t_end_s=p.t_end,
