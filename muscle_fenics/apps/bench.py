@@ -93,15 +93,15 @@ def run_scene(path: Path, overrides: list[str], comm=None) -> dict:
     held = held_state(sim)
     held["insertion_force_N"] = None if insertion is None else [float(f) for f in insertion]
     u = probe(sim.u, probe_points(sim.muscle.morph))
-    setup = sim.grid_setup()
+    grid_setup = sim.grid_setup()
     return {"status": status, "message": message, "scheme": plan.solver.scheme.value,
             "dt_s": plan.dt, "n_cells": sim.disc.summary.n_cells,
             "n_dofs": sim.n_dofs, "setup_s": setup,
             "ms_per_step": 1e3 * wall / n, "steps_per_s": n / wall, "times": times,
             "forces": forces, "peak_N": float(np.max(np.abs(forces), initial=0.0)),
             "probes": u.tolist(),
-            "displacement_degree": setup.displacement_degree,
-            "displacement_element": setup.displacement_element,
+            "displacement_degree": grid_setup.displacement_degree,
+            "displacement_element": grid_setup.displacement_element,
             "n_fibers": sim.muscle.fibers.n_fibers if sim.muscle.fibers else 0,
             "newton": sim.stepper.total_newton, "newton_per_step": iterations,
             "substeps_per_step": record.substeps,
