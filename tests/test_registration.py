@@ -25,20 +25,22 @@ LIGHT = ["fibers.n_fibers=6", "fibers.segments_per_fiber=4", "tendon_springs.ena
 
 
 def _brute(points, v, t):
-    best = np.full(len(points), np.inf)
-    for tri in t:
-        n = len(points)
-        q, _ = project_on_triangles(points, np.tile(v[tri[0]], (n, 1)),
-                                    np.tile(v[tri[1]], (n, 1)), np.tile(v[tri[2]], (n, 1)))
-        best = np.minimum(best, np.linalg.norm(q - points, axis=1))
-    return best
+    """The distance from each point to every triangle, the least kept (all pairs, numpy)."""
+    m = len(t)
+    best = []
+    for chunk in np.array_split(points, max(1, len(points) * m // 200_000)):
+        p = np.repeat(chunk, m, axis=0)
+        q, _ = project_on_triangles(p, *(np.tile(v[t[:, k]], (len(chunk), 1))
+                                         for k in range(3)))
+        best.append(np.linalg.norm(q - p, axis=1).reshape(len(chunk), m).min(axis=1))
+    return np.concatenate(best)
 
 
 def test_closest_points_are_exact():
     v, t = generalized_cylinder(0.1, 0.02, 0.0085, 0.015, 12, 10)
     rng = np.random.default_rng(3)
     p = v[rng.integers(0, len(v), 300)] + rng.normal(scale=0.01, size=(300, 3))
-    c = TriangleSearch(v, t, k=4).query(p)
+    c = TriangleSearch(v, t).query(p)
     assert np.allclose(c.distance, _brute(p, v, t), rtol=0, atol=1e-14)
     assert np.allclose(c.barycentric.sum(axis=1), 1.0)
     assert np.all(c.barycentric >= -1e-12)
@@ -50,17 +52,20 @@ def test_closest_points_are_exact():
 
 @pytest.mark.skip_in_parallel  # numpy and scipy only: no communicator in it
 def test_closest_points_are_exact_on_a_scan_with_triangles_of_many_sizes():
-    """The shipped rectus femoris scan (triangle radii 0.5-4.9 mm: four size classes of the
-    exact second query) against every triangle, points near and far from the surface."""
+    """The shipped rectus femoris scan (triangle radii 0.5-4.9 mm) against every triangle,
+    points near and far from the surface."""
     import meshio
     from conftest import ROOT
 
     mesh = meshio.read(ROOT / "meshes" / "rectus_femoris.stl")
     v, t = mesh.points.astype(np.float64), mesh.cells_dict["triangle"].astype(np.int64)
+    corners = v[t]
+    radii = np.linalg.norm(corners - corners.mean(axis=1)[:, None], axis=2).max(axis=1)
+    assert radii.max() > 8 * radii.min()
     search = TriangleSearch(v, t)
-    assert len(search.classes) >= 3
     rng = np.random.default_rng(5)
-    p = v[rng.integers(0, len(v), 60)] + rng.normal(scale=0.004, size=(60, 3))
+    p = np.vstack([v[rng.integers(0, len(v), 60)] + rng.normal(scale=0.004, size=(60, 3)),
+                   v[rng.integers(0, len(v), 10)] + rng.normal(scale=0.1, size=(10, 3))])
     assert np.allclose(search.query(p).distance, _brute(p, v, t), rtol=0, atol=1e-15)
 
 

@@ -6,25 +6,22 @@ the three vertices, the three edges and the face, decided from the signs of dot 
 vectorised over (point, triangle) pairs. The returned barycentric weights (1 − s − t, s, t) are
 non-negative and sum to one.
 
-A query over a whole surface takes the k triangles whose centroids are nearest to p from
-scipy's cKDTree, projects p on each and keeps the closest. That is exact when the best distance
-d found satisfies d + R ≤ the k-th centroid distance, with R the largest centroid-to-vertex
-distance of the surface (no unvisited triangle can then come closer); the points for which it
-does not hold are queried again with every triangle j whose centroid lies within d + R_j of p.
-That second query runs per class of triangle sizes (radii within a factor 2 of each other, one
-tree each, ball radius d + the class's largest R): a few large triangles of a scanned surface
-(rectus femoris: median R 1.1 mm, largest 4.9 mm) would otherwise widen every ball. scipy is
-already a dependency (Debian's), its tree is compiled, and the projection is twenty lines of
-numpy: no new package (trimesh would bring its own numpy requirements).
+A query over a whole surface descends a bounding-volume hierarchy of the triangles (axis-aligned
+boxes; each node split at the median centroid along its longest extent, leaves of
+``LEAF_SIZE`` triangles), nearer child first, and skips every node whose box lies farther from
+p than the closest point found so far: exact, since no triangle lies closer to p than its
+box. The build and the descent are compiled loops (numba, already a dependency for the Hill
+laws); no new package (trimesh would bring its own numpy requirements). A scanned surface's
+few large triangles (rectus femoris: median centroid-to-vertex radius 1.1 mm, largest 4.9 mm)
+cost no more than their own boxes.
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def project_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
@@ -70,6 +67,131 @@ def _dot(u, v):
     return np.einsum("ij,ij->i", u, v)
 
 
+LEAF_SIZE = 4
+"""Triangles per leaf of the hierarchy."""
+
+
+@numba.njit(cache=True)
+def _build(lo, hi, centroids, leaf_size):
+    """The hierarchy over triangle boxes [lo, hi] (each (m, 3)): node boxes, children (−1 for a
+    leaf), each node's range [first, first + count) of ``order`` (the triangles' ids)."""
+    m = lo.shape[0]
+    order = np.arange(m)
+    size = 2 * m
+    box_lo, box_hi = np.empty((size, 3)), np.empty((size, 3))
+    left, right = np.full(size, -1), np.full(size, -1)
+    first, count = np.zeros(size, dtype=np.int64), np.zeros(size, dtype=np.int64)
+    stack = np.empty(128, dtype=np.int64)
+    stack[0], top, n_nodes = 0, 1, 1
+    first[0], count[0] = 0, m
+    while top:
+        top -= 1
+        node = stack[top]
+        a, b = first[node], first[node] + count[node]
+        ids = order[a:b]
+        for d in range(3):
+            box_lo[node, d] = lo[ids, d].min()
+            box_hi[node, d] = hi[ids, d].max()
+        if b - a <= leaf_size:
+            continue
+        extent = np.empty(3)
+        for d in range(3):
+            extent[d] = centroids[ids, d].max() - centroids[ids, d].min()
+        axis = np.argmax(extent)
+        order[a:b] = ids[np.argsort(centroids[ids, axis], kind="mergesort")]
+        mid = (a + b) // 2
+        left[node], right[node] = n_nodes, n_nodes + 1
+        first[n_nodes], count[n_nodes] = a, mid - a
+        first[n_nodes + 1], count[n_nodes + 1] = mid, b - mid
+        stack[top], stack[top + 1] = n_nodes, n_nodes + 1
+        top += 2
+        n_nodes += 2
+    return (box_lo[:n_nodes].copy(), box_hi[:n_nodes].copy(), left[:n_nodes].copy(),
+            right[:n_nodes].copy(), first[:n_nodes].copy(), count[:n_nodes].copy(), order)
+
+
+@numba.njit(cache=True, inline="always")
+def _box_distance2(px, py, pz, box_lo, box_hi, node):
+    d2 = 0.0
+    for d, x in ((0, px), (1, py), (2, pz)):
+        if x < box_lo[node, d]:
+            d2 += (box_lo[node, d] - x) ** 2
+        elif x > box_hi[node, d]:
+            d2 += (x - box_hi[node, d]) ** 2
+    return d2
+
+
+@numba.njit(cache=True)
+def _query(p, vertices, triangles, box_lo, box_hi, left, right, first, count, order,
+           best_d, best_q, best_bary, best_tri):
+    """For each point, the closest point on the triangles (see the module docstring)."""
+    stack = np.empty(256, dtype=np.int64)
+    for i in range(p.shape[0]):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        d2best = np.inf
+        stack[0], top = 0, 1
+        while top:
+            top -= 1
+            node = stack[top]
+            if _box_distance2(px, py, pz, box_lo, box_hi, node) >= d2best:
+                continue
+            if left[node] < 0:
+                for r in range(first[node], first[node] + count[node]):
+                    j = order[r]
+                    ia, ib, ic = triangles[j, 0], triangles[j, 1], triangles[j, 2]
+                    ax, ay, az = vertices[ia, 0], vertices[ia, 1], vertices[ia, 2]
+                    abx, aby, abz = (vertices[ib, 0] - ax, vertices[ib, 1] - ay,
+                                     vertices[ib, 2] - az)
+                    acx, acy, acz = (vertices[ic, 0] - ax, vertices[ic, 1] - ay,
+                                     vertices[ic, 2] - az)
+                    apx, apy, apz = px - ax, py - ay, pz - az
+                    d1 = abx * apx + aby * apy + abz * apz
+                    d2 = acx * apx + acy * apy + acz * apz
+                    bpx, bpy, bpz = apx - abx, apy - aby, apz - abz
+                    d3 = abx * bpx + aby * bpy + abz * bpz
+                    d4 = acx * bpx + acy * bpy + acz * bpz
+                    cpx, cpy, cpz = apx - acx, apy - acy, apz - acz
+                    d5 = abx * cpx + aby * cpy + abz * cpz
+                    d6 = acx * cpx + acy * cpy + acz * cpz
+                    va = d3 * d6 - d5 * d4
+                    vb = d5 * d2 - d1 * d6
+                    vc = d1 * d4 - d3 * d2
+                    if d1 <= 0.0 and d2 <= 0.0:                                  # vertex a
+                        s, t = 0.0, 0.0
+                    elif d3 >= 0.0 and d4 <= d3:                                 # vertex b
+                        s, t = 1.0, 0.0
+                    elif d6 >= 0.0 and d5 <= d6:                                 # vertex c
+                        s, t = 0.0, 1.0
+                    elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:                  # edge ab
+                        s, t = d1 / (d1 - d3), 0.0
+                    elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:                  # edge ac
+                        s, t = 0.0, d2 / (d2 - d6)
+                    elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:       # edge bc
+                        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+                        s, t = 1.0 - w, w
+                    else:                                                        # face
+                        denom = 1.0 / (va + vb + vc)
+                        s, t = vb * denom, vc * denom
+                    qx = ax + s * abx + t * acx
+                    qy = ay + s * aby + t * acy
+                    qz = az + s * abz + t * acz
+                    dist2 = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
+                    if dist2 < d2best:
+                        d2best = dist2
+                        best_q[i, 0], best_q[i, 1], best_q[i, 2] = qx, qy, qz
+                        best_bary[i, 0], best_bary[i, 1], best_bary[i, 2] = 1.0 - s - t, s, t
+                        best_tri[i] = j
+                continue
+            a, b = left[node], right[node]
+            da = _box_distance2(px, py, pz, box_lo, box_hi, a)
+            db = _box_distance2(px, py, pz, box_lo, box_hi, b)
+            if da > db:
+                a, b = b, a
+            stack[top], stack[top + 1] = b, a        # the nearer child is taken first
+            top += 2
+        best_d[i] = np.sqrt(d2best)
+
+
 @dataclass(frozen=True)
 class Closest:
     """Result of a query: closest points, their triangles, barycentric weights, distances."""
@@ -83,74 +205,21 @@ class Closest:
 class TriangleSearch:
     """Closest points on a fixed triangle surface (vertices (n, 3), triangles (m, 3))."""
 
-    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, k: int = 8):
-        self.vertices = np.asarray(vertices, dtype=np.float64)
-        self.triangles = np.asarray(triangles, dtype=np.int64)
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray):
+        self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
+        if not len(self.triangles):
+            raise ValueError("a closest-point search needs at least one triangle")
         corners = self.vertices[self.triangles]
-        self.centroids = corners.mean(axis=1)
-        self.radii = np.max(np.linalg.norm(corners - self.centroids[:, None], axis=2), axis=1)
-        self.radius = float(self.radii.max())
-        self.tree = cKDTree(self.centroids)
-        self.k = min(k, len(self.triangles))
-        # size classes for the exact second query: radii in (R_max / 2^(l+1), R_max / 2^l]
-        level = np.floor(np.log2(self.radius / np.maximum(self.radii, 1e-300 * self.radius)))
-        level = np.minimum(level, 30).astype(np.int64)
-        self.classes = []
-        for lv in np.unique(level):
-            members = np.flatnonzero(level == lv)
-            self.classes.append((members, float(self.radii[members].max()),
-                                 cKDTree(self.centroids[members])))
+        self.tree = _build(corners.min(axis=1), corners.max(axis=1), corners.mean(axis=1),
+                           LEAF_SIZE)
 
     def query(self, points: np.ndarray) -> Closest:
         """The closest point of the surface to each point (exact, see the module docstring)."""
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        dist_c, cand = self.tree.query(p, k=self.k)
-        dist_c, cand = dist_c.reshape(len(p), -1), cand.reshape(len(p), -1)
-        best = self._best(p, cand)
-        unsure = np.flatnonzero(best.distance + self.radius > dist_c[:, -1])
-        if self.k == len(self.triangles) or not len(unsure):
-            return best
-        # every triangle j that may hold a closer point: centroid within d + R_j of p
-        # (R_j its own centroid-to-vertex radius), found class by class
-        owners, tris = [], []
-        for members, r_class, tree in self.classes:
-            balls = tree.query_ball_point(p[unsure], best.distance[unsure] + r_class,
-                                          return_sorted=False)
-            counts = np.fromiter(map(len, balls), dtype=np.int64, count=len(balls))
-            total = int(counts.sum())
-            if not total:
-                continue
-            owners.append(np.repeat(unsure, counts))
-            tris.append(members[np.fromiter(itertools.chain.from_iterable(balls),
-                                            dtype=np.int64, count=total)])
-        if not owners:
-            return best
-        owner, tri = np.concatenate(owners), np.concatenate(tris)
-        gap = np.linalg.norm(p[owner] - self.centroids[tri], axis=1) - self.radii[tri]
-        keep = gap < best.distance[owner]
-        owner, tri = owner[keep], tri[keep]
-        if not len(owner):
-            return best
-        v, t = self.vertices, self.triangles[tri]
-        q, bary = project_on_triangles(p[owner], v[t[:, 0]], v[t[:, 1]], v[t[:, 2]])
-        d = np.linalg.norm(q - p[owner], axis=1)
-        order = np.lexsort((d, owner))
-        first = order[np.concatenate([[True], owner[order][1:] != owner[order][:-1]])]
-        i = owner[first]
-        better = d[first] < best.distance[i]
-        i, first = i[better], first[better]
-        best.points[i], best.triangles[i] = q[first], tri[first]
-        best.barycentric[i], best.distance[i] = bary[first], d[first]
+        p = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        n = len(p)
+        best = Closest(np.zeros((n, 3)), np.zeros(n, dtype=np.int64), np.zeros((n, 3)),
+                       np.zeros(n))
+        _query(p, self.vertices, self.triangles, *self.tree, best.distance, best.points,
+               best.barycentric, best.triangles)
         return best
-
-    def _best(self, p: np.ndarray, cand: np.ndarray) -> Closest:
-        n, k = cand.shape
-        tri = self.triangles[cand.ravel()]
-        v = self.vertices
-        q, bary = project_on_triangles(np.repeat(p, k, axis=0), v[tri[:, 0]], v[tri[:, 1]],
-                                       v[tri[:, 2]])
-        d = np.linalg.norm(q - np.repeat(p, k, axis=0), axis=1).reshape(n, k)
-        j = np.argmin(d, axis=1)
-        flat = np.arange(n) * k + j
-        return Closest(q[flat].copy(), cand[np.arange(n), j].copy(), bary[flat].copy(),
-                       d[np.arange(n), j].copy())
