@@ -109,6 +109,22 @@ def forces_serial_and_on_two_ranks(args: list[str], tmp_path: Path):
     return s, p, json.loads((tmp_path / "p" / "summary.json").read_text())
 
 
+def cli_in_process(capsys, monkeypatch, *args: str, stdin: str | None = None):
+    """The CLI's ``main`` on ``args`` in this process (no interpreter start-up: about 3 s per
+    subprocess); ``stdin``: the text standard input holds. Returns (exit status, stdout,
+    stderr)."""
+    import io
+
+    from muscle_fenics.apps.cli import main
+
+    capsys.readouterr()
+    if stdin is not None:
+        monkeypatch.setattr(sys, "stdin", io.StringIO(stdin))
+    status = main(list(args))
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
 def run_rejected(scene_name: str, override: str, tmp_path: Path, capsys) -> str:
     """Run a shipped scene with one bad ``--set``: the CLI must exit with status 2 and no
     traceback; returns its stderr."""

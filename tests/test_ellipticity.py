@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from analytic import energy_of_F, rank_one_curvature
-from conftest import SCENES, cli_command, cli_env
+from conftest import SCENES, cli_in_process
 
 from muscle_fenics.laws.ellipticity import (
     PATHS,
@@ -112,13 +112,12 @@ def test_a_negative_c01_law_is_flagged_and_its_yeoh_form_is_not():
     assert ellipticity_loss(law.yeoh_form()) is None
 
 
-def test_a_scene_with_the_papers_matrix_warns_naming_the_key():
-    import subprocess
-
+@pytest.mark.skip_in_parallel  # the command's messages are rank 0's
+def test_a_scene_with_the_papers_matrix_warns_naming_the_key(capsys, monkeypatch):
     from muscle_fenics.apps.simulation import law_warnings
 
-    proc = subprocess.run(cli_command("check", str(SCENES / "paper" / "parallel.toml")),
-                          env=cli_env(), capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    assert "warning: materials.muscle" in proc.stderr and "elliptic" in proc.stderr
+    status, _, err = cli_in_process(capsys, monkeypatch, "check",
+                                    str(SCENES / "paper" / "parallel.toml"))
+    assert status == 0, err
+    assert "warning: materials.muscle" in err and "elliptic" in err
     assert law_warnings({"muscle": MUSCLE, "tendon": TENDON}) == []

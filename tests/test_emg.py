@@ -5,11 +5,9 @@ records."""
 
 from __future__ import annotations
 
-import subprocess
-
 import numpy as np
 import pytest
-from conftest import SCENES, cli_command, cli_env
+from conftest import SCENES, cli_in_process
 
 from muscle_fenics.signals import emg
 from muscle_fenics.signals.opensim import read_sto, write_sto
@@ -135,31 +133,30 @@ def test_run_writes_forces_sto_and_reads_an_opensim_activation(tmp_path):
 
 
 @pytest.mark.skip_in_parallel
-def test_realtime_paces_the_steps(tmp_path):
+def test_realtime_paces_the_steps(tmp_path, capsys, monkeypatch):
     """The test checks the pacing only (wall ≥ simulated time); the real-time factor and lag
     on a quiet core are a benchmark."""
     import json
 
-    proc = subprocess.run(cli_command(
-        "run", str(SCENES / "emg_bipennate.toml"), "--out", str(tmp_path), "--quiet",
-        "--realtime", "--set", "solver.t_end=0.25", "--set", "output.fields_every=0"),
-        capture_output=True, text=True, env=cli_env())
-    assert proc.returncode == 0, proc.stderr
+    status, _, err = cli_in_process(
+        capsys, monkeypatch, "run", str(SCENES / "emg_bipennate.toml"), "--out",
+        str(tmp_path), "--quiet", "--realtime", "--set", "solver.t_end=0.25", "--set",
+        "output.fields_every=0")
+    assert status == 0, err
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["wall_s"] >= 0.25 * 0.99 and s["realtime_factor"] <= 1.02
     assert "worst_lag_s" in s
 
 
 @pytest.mark.skip_in_parallel
-def test_stream_on_standard_input(tmp_path):
+def test_stream_on_standard_input(tmp_path, capsys, monkeypatch):
     t, x, _ = _record()
     lines = "\n".join(f"{a:.6f},{b:.6f}" for a, b in zip(t[:800], x[:800], strict=True))
-    proc = subprocess.run(cli_command(
-        "run", str(SCENES / "emg_bipennate.toml"), "--out", str(tmp_path), "--quiet",
-        "--stream", "--set", "solver.t_end=0.3", "--set", "activation.emg.mvc=0.9",
-        "--set", "output.fields_every=0"), input=lines, capture_output=True, text=True,
-        env=cli_env())
-    assert proc.returncode == 0, proc.stderr
+    status, _, err = cli_in_process(
+        capsys, monkeypatch, "run", str(SCENES / "emg_bipennate.toml"), "--out",
+        str(tmp_path), "--quiet", "--stream", "--set", "solver.t_end=0.3", "--set",
+        "activation.emg.mvc=0.9", "--set", "output.fields_every=0", stdin=lines)
+    assert status == 0, err
     rows = np.loadtxt(tmp_path / "forces.csv", delimiter=",", skiprows=1)
     assert rows[-1, 1] > 0.05 and rows[-1, 2] > 0  # the burst from 0.2 s drives the muscle
 

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import subprocess
-
 import numpy as np
 import pytest
-from conftest import SCENES, cli_command, cli_env, cli_sets
+from conftest import SCENES, cli_in_process, cli_sets
 
 from muscle_fenics.apps.bench import TRILINEAR_20
 
@@ -16,11 +14,11 @@ RAMP = "activation={ramp={t0=0.0, t1=0.02, a0=0.0, a1=1.0}}"
 @pytest.fixture(scope="module")
 def pennate_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("plot") / "run"
-    done = subprocess.run(cli_command(
+    from muscle_fenics.apps.cli import main
+
+    assert main([
         "run", str(SCENES / "pennate.toml"), "--out", str(out), "--quiet", *cli_sets(TRILINEAR_20),
-        "--set", "solver.t_end=0.04", "--set", "output.fields_every=2", "--set", RAMP),
-        env=cli_env(), capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+        "--set", "solver.t_end=0.04", "--set", "output.fields_every=2", "--set", RAMP]) == 0
     return out
 
 
@@ -64,19 +62,17 @@ def test_a_section_of_a_cell_is_its_deformed_cut():
 
 
 @pytest.mark.skip_in_parallel
-def test_plot_formats_and_refusals(pennate_run, tmp_path):
-    done = subprocess.run(cli_command("plot", str(pennate_run), "--format", "svg",
-                                      "--times", "0.02", "--compare", str(pennate_run)),
-                          env=cli_env(), capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+def test_plot_formats_and_refusals(pennate_run, tmp_path, capsys, monkeypatch):
+    status, _, err = cli_in_process(capsys, monkeypatch, "plot", str(pennate_run), "--format",
+                                    "svg", "--times", "0.02", "--compare", str(pennate_run))
+    assert status == 0, err
     assert (pennate_run / "plots" / "forces.svg").read_text().lstrip().startswith("<?xml")
     assert (pennate_run / "plots" / "deformed.svg").exists()
     empty = tmp_path / "empty"
     empty.mkdir()
-    refused = subprocess.run(cli_command("plot", str(empty)), env=cli_env(),
-                             capture_output=True, text=True)
-    assert refused.returncode == 2 and "holds no run" in refused.stderr
-    assert "Traceback" not in refused.stderr
+    status, _, err = cli_in_process(capsys, monkeypatch, "plot", str(empty))
+    assert status == 2 and "holds no run" in err
+    assert "Traceback" not in err
 
 
 @pytest.mark.skip_in_parallel

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import SCENES, cli_command, cli_env
+from conftest import SCENES, cli_command, cli_env, cli_in_process
 
 from muscle_fenics.signals.opensim import write_sto
 
@@ -95,34 +95,35 @@ def test_an_activation_csv_with_an_infinite_time_blames_the_time(tmp_path, capsy
     _one_line(status, err, "row 3: time inf is not a finite number")
 
 
-def test_an_activation_table_that_does_not_cover_the_run_is_held_with_a_warning(tmp_path):
+def test_an_activation_table_that_does_not_cover_the_run_is_held_with_a_warning(
+        tmp_path, capsys, monkeypatch):
     path = tmp_path / "a.csv"
     path.write_text("time_s,activation\n0.01,0.2\n0.02,0.4\n")
     out = tmp_path / "o"
-    proc = subprocess.run(cli_command(
-        "run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet", "--set",
-        f'activation.file="{path}"', "--set", "solver.t_end=0.03", "--set",
-        "output.fields_every=0"), capture_output=True, text=True, env=cli_env())
-    assert proc.returncode == 0, proc.stderr
+    status, _, err = cli_in_process(
+        capsys, monkeypatch, "run", str(SCENES / "parallel.toml"), "--out", str(out),
+        "--quiet", "--set", f'activation.file="{path}"', "--set", "solver.t_end=0.03",
+        "--set", "output.fields_every=0")
+    assert status == 0, err
     warning = ("does not cover the run [0, 0.03] s: held at a = 0.2 before its first sample "
                "at 0.01 s and a = 0.4 after its last sample at 0.02 s")
-    assert warning in proc.stderr
+    assert warning in err
     s = json.loads((out / "summary.json").read_text())
     assert any(warning in w for w in s["warnings"]), s["warnings"]
     rows = np.loadtxt(out / "forces.csv", delimiter=",", skiprows=1)
     assert np.isclose(rows[-1, 1], 0.4)
 
 
-def _stream(tmp_path, lines: str, t_end: float = 0.05):
+def _stream(tmp_path, capsys, monkeypatch, lines: str, t_end: float = 0.05):
+    """The EMG scene driven by ``lines`` on standard input: (exit status, stderr, summary)."""
     out = tmp_path / "o"
-    proc = subprocess.run(cli_command(
-        "run", str(SCENES / "emg_bipennate.toml"), "--out", str(out), "--quiet",
-        "--stream", "--set", f"solver.t_end={t_end}", "--set", "activation.emg.mvc=0.9",
-        "--set", "output.fields_every=0"), input=lines, capture_output=True, text=True,
-        env=cli_env(), timeout=300)
+    status, _, err = cli_in_process(
+        capsys, monkeypatch, "run", str(SCENES / "emg_bipennate.toml"), "--out", str(out),
+        "--quiet", "--stream", "--set", f"solver.t_end={t_end}", "--set",
+        "activation.emg.mvc=0.9", "--set", "output.fields_every=0", stdin=lines)
     summary = json.loads((out / "summary.json").read_text()) \
         if (out / "summary.json").exists() else None
-    return proc, summary
+    return status, err, summary
 
 
 def _samples(n, fs=FS, t0=0.0):
@@ -138,25 +139,27 @@ def _samples(n, fs=FS, t0=0.0):
     ("a-gap", "stream line 41: time 0.0245 is 0.005 s after the last sample; the stream runs "
               "at 2000 Hz"),
 ])
-def test_a_stream_whose_rate_cannot_be_measured_fails_naming_why(case, expected, tmp_path):
+def test_a_stream_whose_rate_cannot_be_measured_fails_naming_why(case, expected, tmp_path,
+                                                                capsys, monkeypatch):
     lines = {"empty": "", "one-sample": "0.0,0.1\n",
              "two-samples-1-ns-apart": "0.0,0.1\n1e-9,0.1\n" + _samples(40, t0=0.001),
              "a-gap": _samples(40) + _samples(40, t0=0.0245)}[case]
-    proc, summary = _stream(tmp_path, lines)
-    assert proc.returncode == 1, proc.stderr
-    assert "Traceback" not in proc.stderr
+    status, err, summary = _stream(tmp_path, capsys, monkeypatch, lines)
+    assert status == 1, err
+    assert "Traceback" not in err
     assert summary["status"] == "failed" and expected in summary["message"], summary["message"]
 
 
-def test_a_stream_that_ends_before_the_run_holds_its_last_value_with_a_warning(tmp_path):
-    proc, summary = _stream(tmp_path, _samples(60), t_end=0.05)
-    assert proc.returncode == 0, proc.stderr
+def test_a_stream_that_ends_before_the_run_holds_its_last_value_with_a_warning(
+        tmp_path, capsys, monkeypatch):
+    status, err, summary = _stream(tmp_path, capsys, monkeypatch, _samples(60), t_end=0.05)
+    assert status == 0, err
     assert summary["status"] == "ok"
     assert any("the EMG stream ended at t = 0.0295 s" in w for w in summary["warnings"])
-    assert "the EMG stream ended at t = 0.0295 s" in proc.stderr
+    assert "the EMG stream ended at t = 0.0295 s" in err
 
 
-def test_a_stalled_stream_ends_at_sigterm(tmp_path):
+def test_a_stalled_stream_ends_at_sigterm(tmp_path, capsys, monkeypatch):
     """The stream's source sends 20 ms of samples and stalls (its pipe stays open): SIGTERM
     ends the run, which waits inside the line read, with status interrupted and its outputs
     (measured: well under a second from the signal to the exit)."""
@@ -188,9 +191,9 @@ def test_a_stalled_stream_ends_at_sigterm(tmp_path):
     assert ended < 5.0, ended
     # its checkpoint says it ran live: a resume (which would run the offline chain on) is
     # refused with one line
-    again = subprocess.run(cli_command(
-        "run", str(SCENES / "emg_bipennate.toml"), "--out", str(out), "--quiet", "--resume",
-        "--set", "solver.t_end=0.2", "--set", "activation.emg.mvc=0.9", "--set",
-        "output.fields_every=0"), capture_output=True, text=True, env=cli_env())
-    assert again.returncode == 2 and "was driven live" in again.stderr, again.stderr
-    assert again.stderr.count("\n") == 1
+    status, _, err = cli_in_process(
+        capsys, monkeypatch, "run", str(SCENES / "emg_bipennate.toml"), "--out", str(out),
+        "--quiet", "--resume", "--set", "solver.t_end=0.2", "--set", "activation.emg.mvc=0.9",
+        "--set", "output.fields_every=0")
+    assert status == 2 and "was driven live" in err, err
+    assert err.count("\n") == 1

@@ -5,13 +5,12 @@ scene against the generic one, bad targets, 2 ranks against serial."""
 
 from __future__ import annotations
 
-import subprocess
 from pathlib import Path
 
 import meshio
 import numpy as np
 import pytest
-from conftest import SCENES, cli_command, cli_env, jacobian_errors
+from conftest import SCENES, cli_in_process, jacobian_errors
 from mpi4py import MPI
 
 from muscle_fenics.apps.registration import solid_moments
@@ -239,14 +238,14 @@ def test_two_ranks_equal_serial(tmp_path_factory):
         assert np.isclose(world[k], self_[k], rtol=1e-6), (k, world[k], self_[k])
 
 
-def _cli(args, tmp_path):
-    return subprocess.run(cli_command("register", *args, "--out", str(tmp_path / "o")),
-                          capture_output=True, text=True, env=cli_env())
+def _cli(args, tmp_path, capsys, monkeypatch):
+    """``muscle-fenics register`` in this process: (exit status, stdout, stderr)."""
+    return cli_in_process(capsys, monkeypatch, "register", *args, "--out", str(tmp_path / "o"))
 
 
 @pytest.mark.skip_in_parallel
 @pytest.mark.parametrize("case", ["open", "empty", "unreadable", "mm", "far-no-prealign"])
-def test_bad_targets_exit_2_with_one_line(case, tmp_path):
+def test_bad_targets_exit_2_with_one_line(case, tmp_path, capsys, monkeypatch):
     from muscle_fenics.config.describe import make_surface
 
     scene = load_scene(SCENES / "parallel.toml")
@@ -265,11 +264,12 @@ def test_bad_targets_exit_2_with_one_line(case, tmp_path):
     else:
         _write_surface(path, g.vertices + np.array([1.0, 0.0, 0.0]), g.triangles)
         extra = ["--set", "registration.prealign=none"]
-    proc = _cli([str(SCENES / "parallel.toml"), "--target", str(path), *extra,
-                 *sum((["--set", o] for o in LIGHT), [])], tmp_path)
-    assert proc.returncode == 2, proc.stderr + proc.stdout
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    status, out, err = _cli([str(SCENES / "parallel.toml"), "--target", str(path), *extra,
+                             *sum((["--set", o] for o in LIGHT), [])], tmp_path, capsys,
+                            monkeypatch)
+    assert status == 2, err + out
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
     assert "registration" in lines[0]
     if case == "mm":
         assert "1e+03×" in lines[0] or "1000×" in lines[0], lines[0]
@@ -277,15 +277,16 @@ def test_bad_targets_exit_2_with_one_line(case, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.skip_in_parallel
-def test_far_target_works_with_prealignment(tmp_path):
+def test_far_target_works_with_prealignment(tmp_path, capsys, monkeypatch):
     from muscle_fenics.config.describe import make_surface
 
     g = make_surface(load_scene(SCENES / "parallel.toml"))
     path = tmp_path / "target.stl"
     _write_surface(path, g.vertices + np.array([1.0, 0.5, 0.0]), g.triangles)
-    proc = _cli([str(SCENES / "parallel.toml"), "--target", str(path),
-                 *sum((["--set", o] for o in LIGHT), [])], tmp_path)
-    assert proc.returncode == 0, proc.stderr
+    status, _, err = _cli([str(SCENES / "parallel.toml"), "--target", str(path),
+                           *sum((["--set", o] for o in LIGHT), [])], tmp_path, capsys,
+                          monkeypatch)
+    assert status == 0, err
     assert (tmp_path / "o" / "registered.toml").is_file()
 
 
