@@ -89,16 +89,16 @@ def serial_and_on_all_ranks(scene: Path, overrides: list[str]) -> tuple[dict, di
 
 
 def forces_serial_and_on_two_ranks(args: list[str], tmp_path: Path):
-    """Run the CLI with ``args`` serially and under ``mpirun -n 2``; returns the two
-    forces.csv arrays and the parallel run's summary."""
+    """Run the CLI with ``args`` serially (in this process) and under ``mpirun -n 2``;
+    returns the two forces.csv arrays and the parallel run's summary."""
     import json
     import subprocess
 
     import numpy as np
 
-    serial = subprocess.run(cli_command(*args, "--out", str(tmp_path / "s")), env=cli_env(),
-                            capture_output=True, text=True)
-    assert serial.returncode == 0, serial.stderr
+    from muscle_fenics.apps.cli import main
+
+    assert main([*args, "--out", str(tmp_path / "s")]) == 0
     par = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2",
                           *cli_command(*args, "--out", str(tmp_path / "p"))],
                          env=cli_env(), capture_output=True, text=True)

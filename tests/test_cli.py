@@ -94,9 +94,7 @@ def test_demo_scene_runs(tmp_path):
 def test_two_ranks_give_the_serial_forces(tmp_path):
     """The demo scene (point load, tendons, fractions, inertia) on 1 and 2 MPI ranks."""
     args = ["run", str(SCENES / "muscle.toml"), "--quiet", "--set", "solver.t_end=0.1"]
-    serial = subprocess.run(cli_command(*args, "--out", str(tmp_path / "s")),
-                            env=cli_env(), capture_output=True, text=True)
-    assert serial.returncode == 0, serial.stderr
+    assert main([*args, "--out", str(tmp_path / "s")]) == 0
     parallel = subprocess.run(
         ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2",
          *cli_command(*args, "--out", str(tmp_path / "p"))],
@@ -147,9 +145,15 @@ def test_wire_model_cli(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.skip_in_parallel
-def test_bench_quick_writes_the_trade(tmp_path):
-    """``muscle-fenics bench --quick`` (shortened protocol): rows with the contract keys, the
-    markdown table and the pareto plot."""
+def test_bench_quick_writes_the_trade(tmp_path, monkeypatch):
+    """``muscle-fenics bench --quick`` (shortened protocol) on its coarsest grid only (the
+    suite's time budget: each case is a process of its own): rows with the contract keys,
+    the markdown table and the pareto plot."""
+    from muscle_fenics.apps import bench
+
+    quick_sweep = bench.sweep
+    monkeypatch.setattr(bench, "sweep", lambda quick: [
+        case for case in quick_sweep(quick) if case[0].startswith("1 cells")])
     status = main(["bench", "--out", str(tmp_path), "--quick", "--t-end", "0.02"])
     assert status == 0
     rows = json.loads((tmp_path / "bench.json").read_text())
@@ -159,7 +163,7 @@ def test_bench_quick_writes_the_trade(tmp_path):
     embedded = [r for r in rows if r["model"] == "embedded"]
     assert {r["scheme"] for r in embedded} == {"linearized", "newton"}
     # grid.cells = 1 on the tendon-aligned lattice: one belly hex and the tendon hexes
-    assert min(r["n_cells"] for r in embedded) <= 4 and len(embedded) == 4
+    assert max(r["n_cells"] for r in embedded) <= 4 and len(embedded) == 2
     assert all(r["steps_per_s"] > 0 and r["peak_rss_mb"] > 50 for r in rows)
     assert (tmp_path / "pareto.png").stat().st_size > 5_000
     assert "| reference" in (tmp_path / "bench.md").read_text()

@@ -15,7 +15,7 @@ import subprocess
 import time
 
 import pytest
-from conftest import SCENES, cli_command, cli_env, cli_sets
+from conftest import SCENES, cli_command, cli_env, cli_in_process, cli_sets
 
 from muscle_fenics.apps.bench import TRILINEAR_20
 
@@ -37,26 +37,25 @@ def _start(out):
 
 
 @pytest.mark.slow
-def test_a_folder_in_use_is_refused_and_released_after(tmp_path):
+def test_a_folder_in_use_is_refused_and_released_after(tmp_path, capsys, monkeypatch):
     out = tmp_path / "o"
     first = _start(out)
     try:
         holder = json.loads((out / ".muscle-fenics.lock").read_text())
         assert holder["pid"] == first.pid and holder["command"] == "run"
         for extra in ([], ["--overwrite"], ["--resume"]):
-            second = subprocess.run(cli_command(
-                "run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet", *LONG,
-                *extra), capture_output=True, text=True, env=cli_env())
-            assert second.returncode == 2, (extra, second.stderr)
-            assert f"is in use by process {first.pid}" in second.stderr or (
-                extra == [] and "holds the outputs" in second.stderr), second.stderr
-            assert second.stderr.count("\n") == 1
+            status, _, err = cli_in_process(capsys, monkeypatch, "run",
+                                            str(SCENES / "parallel.toml"), "--out", str(out),
+                                            "--quiet", *LONG, *extra)
+            assert status == 2, (extra, err)
+            assert f"is in use by process {first.pid}" in err or (
+                extra == [] and "holds the outputs" in err), err
+            assert err.count("\n") == 1
         # refused from the lock alone, before the scene is read (a missing one here)
-        missing = subprocess.run(cli_command(
-            "run", str(tmp_path / "no-such-scene.toml"), "--out", str(out), "--quiet",
-            "--overwrite"), capture_output=True, text=True, env=cli_env())
-        assert missing.returncode == 2 and f"is in use by process {first.pid}" in \
-            missing.stderr, missing.stderr
+        status, _, err = cli_in_process(capsys, monkeypatch, "run",
+                                        str(tmp_path / "no-such-scene.toml"), "--out",
+                                        str(out), "--quiet", "--overwrite")
+        assert status == 2 and f"is in use by process {first.pid}" in err, err
     finally:
         first.send_signal(signal.SIGINT)
         first.communicate(timeout=120)
@@ -86,16 +85,16 @@ def test_a_folder_in_use_is_refused_on_two_ranks(tmp_path):
     assert len(lines) == 1 and f"is in use by process {first.pid}" in lines[0], lines
 
 
-def test_a_lock_left_by_a_killed_run_is_stale(tmp_path):
+def test_a_lock_left_by_a_killed_run_is_stale(tmp_path, capsys, monkeypatch):
     out = tmp_path / "o"
     first = _start(out)
     os.kill(first.pid, signal.SIGKILL)
     first.communicate(timeout=60)
     assert (out / ".muscle-fenics.lock").exists()  # left behind, but no longer held
-    again = subprocess.run(cli_command(
-        "run", str(SCENES / "parallel.toml"), "--out", str(out), "--quiet", "--overwrite",
-        "--set", "solver.t_end=0.01"), capture_output=True, text=True, env=cli_env())
-    assert again.returncode == 0, again.stderr
+    status, _, err = cli_in_process(capsys, monkeypatch, "run", str(SCENES / "parallel.toml"),
+                                    "--out", str(out), "--quiet", "--overwrite", "--set",
+                                    "solver.t_end=0.01")
+    assert status == 0, err
     assert not (out / ".muscle-fenics.lock").exists()
 
 
@@ -131,7 +130,8 @@ def _summary_and_leftovers(out):
     return s, sorted(p.name for p in out.rglob("*.tmp"))
 
 
-def test_a_full_disk_ends_the_run_with_a_summary_and_complete_indexes(tmp_path):
+def test_a_full_disk_ends_the_run_with_a_summary_and_complete_indexes(tmp_path, capsys,
+                                                                      monkeypatch):
     """A real full disk (a 400 kB tmpfs; skipped where it cannot be mounted): exit 1 with one
     line naming the file and ENOSPC, summary.json says failed, no .tmp left, and every step
     the series' indexes name is readable."""
@@ -147,12 +147,11 @@ def test_a_full_disk_ends_the_run_with_a_summary_and_complete_indexes(tmp_path):
         pytest.skip("no tmpfs can be mounted here")
     try:
         out = mount / "o"
-        proc = subprocess.run(cli_command(
-            "run", str(SCENES / "pennate.toml"), "--out", str(out), "--quiet",
-            *cli_sets([*TRILINEAR_20, "solver.t_end=1.0", "output.fields_every=1"])),
-            capture_output=True, text=True, env=cli_env(), timeout=600)
-        assert proc.returncode == 1, proc.stderr
-        lines = [line for line in proc.stderr.splitlines() if "INFO" not in line]
+        status, _, err = cli_in_process(
+            capsys, monkeypatch, "run", str(SCENES / "pennate.toml"), "--out", str(out),
+            "--quiet", *cli_sets([*TRILINEAR_20, "solver.t_end=1.0", "output.fields_every=1"]))
+        assert status == 1, err
+        lines = [line for line in err.splitlines() if "INFO" not in line]
         assert len(lines) == 1 and "ENOSPC" in lines[0] and str(out) in lines[0], lines
         s, leftovers = _summary_and_leftovers(out)
         assert s["status"] == "failed" and "ENOSPC" in s["message"] and leftovers == []

@@ -32,6 +32,7 @@ from conftest import (
 from mpi4py import MPI
 
 from muscle_fenics.apps.bench import TRILINEAR_20
+from muscle_fenics.apps.cli import main
 from muscle_fenics.run.series import SeriesWriter, read_series
 
 STEPS = ["solver.t_end=0.4", "solver.dt=0.005", "output.checkpoint_every=9",
@@ -111,9 +112,7 @@ def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(
     scene = str(SCENES / "bipennate.toml")
     sets = cli_sets([*TRILINEAR_20, *STEPS])
     full = tmp_path / "full"
-    done = subprocess.run(cli_command("run", scene, "--out", str(full), "--quiet", *sets),
-                          env=cli_env(), capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+    assert main(["run", scene, "--out", str(full), "--quiet", *sets]) == 0
     reference = _forces(full / "forces.csv")
     rng = np.random.default_rng(7)
     out = tmp_path / "part"
@@ -134,10 +133,7 @@ def test_sigkill_leaves_readable_outputs_and_resume_equals_an_uninterrupted_run(
         latest = json.loads((out / "checkpoint" / "latest.json").read_text())
         written = (out / "forces.csv").read_text().count("\n") - 1
         assert latest["steps"] % 9 == 0 and latest["rows"] <= written
-    resumed = subprocess.run(cli_command("run", scene, "--out", str(out), "--quiet", *sets,
-                                         "--resume"),
-                             env=cli_env(), capture_output=True, text=True)
-    assert resumed.returncode == 0, resumed.stderr
+    assert main(["run", scene, "--out", str(out), "--quiet", *sets, "--resume"]) == 0
     forces = _forces(out / "forces.csv")
     assert forces.shape == reference.shape
     scale = np.max(np.abs(reference[:, 2]))
@@ -200,10 +196,7 @@ def test_interrupted_runs_resume(tmp_path):
     t = json.loads((out / "summary.json").read_text())["t_reached_s"]
     latest = json.loads((out / "checkpoint" / "latest.json").read_text())
     assert latest["t"] == pytest.approx(t)
-    done = subprocess.run(cli_command("run", scene, "--out", str(out), "--quiet", *sets,
-                                      "--resume"), env=cli_env(), capture_output=True,
-                          text=True)
-    assert done.returncode == 0, done.stderr
+    assert main(["run", scene, "--out", str(out), "--quiet", *sets, "--resume"]) == 0
     forces = _forces(out / "forces.csv")
     assert len(forces) == 60 and np.all(np.diff(forces[:, 0]) > 0)
 
