@@ -2,9 +2,10 @@
 
 For a point p and a triangle (a, b, c) the closest point q = a + s (b − a) + t (c − a) is found
 by Ericson's region test (Real-Time Collision Detection, 2005, §5.1.5): the Voronoi regions of
-the three vertices, the three edges and the face, decided from the signs of dot products, all
-vectorised over (point, triangle) pairs. The returned barycentric weights (1 − s − t, s, t) are
-non-negative and sum to one.
+the three vertices, the three edges and the face, decided from the signs of dot products:
+:func:`project_on_triangles` vectorised over given (point, triangle) pairs, and the same test
+compiled inside the search below (the tests check the search against the pairwise form over
+every triangle). The barycentric weights (1 − s − t, s, t) are non-negative and sum to one.
 
 A query over a whole surface descends a bounding-volume hierarchy of the triangles (axis-aligned
 boxes; each node split at the median centroid along its longest extent, leaves of
