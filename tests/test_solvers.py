@@ -222,7 +222,9 @@ def test_the_mixed_form_converges_to_the_displacement_forms_solution_in_fewer_it
     """The reference under a sudden activation (a = 0.3 from t = 0, the bipennate O-grid at
     12 mm, where PETSc's critical-point line search cut Δt back, docs/findings.md): Newton
     in the mixed form (the reference's default) reaches the displacement form's forces to
-    the Newton tolerance, with fewer iterations (measured: 27 against 43 in 4 steps)."""
+    the Newton tolerance, with fewer iterations (measured: 25 against 57 in 4 steps, where
+    the displacement form's first step from rest diverges under `cp` and is solved again by
+    backtracking; 27 against 43 before the first step took `cp`)."""
     # the continuum springs in tension only (the default): with tendon_springs.law = linear
     # they lose ellipticity past ≈ 2–3 % compression, which this sudden activation reaches in
     # parts of the tendons, and there the two Newton paths ended 1.3 % apart (docs/findings.md
