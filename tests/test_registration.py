@@ -49,6 +49,23 @@ def test_closest_points_are_exact():
     assert on.distance.max() < 1e-15
 
 
+def test_triangles_of_no_area_do_not_change_the_closest_points():
+    """A closed surface with triangles of no area added (a repeated vertex, three repeated,
+    collinear vertices: what scans hold): the same distances as without them, all finite."""
+    v, t = generalized_cylinder(0.1, 0.02, 0.0085, 0.015, 12, 10)
+    a, b = t[0, 0], t[0, 1]
+    v = np.vstack([v, 0.5 * (v[a] + v[b])])  # on the edge a-b
+    mid = len(v) - 1
+    flat = np.array([[a, a, b], [a, a, a], [a, mid, b], [b, a, mid]])
+    rng = np.random.default_rng(11)
+    p = v[rng.integers(0, len(v), 300)] + rng.normal(scale=0.01, size=(300, 3))
+    p = np.vstack([p, v[a] + 1e-3 * rng.normal(size=(20, 3))])  # near the flat ones
+    plain = TriangleSearch(v, t).query(p)
+    both = TriangleSearch(v, np.vstack([t, flat])).query(p)
+    assert np.all(np.isfinite(both.distance)) and np.all(np.isfinite(both.barycentric))
+    assert np.allclose(both.distance, plain.distance, rtol=0, atol=1e-15)
+
+
 @pytest.mark.skip_in_parallel  # numpy and scipy only: no communicator in it
 def test_closest_points_are_exact_on_a_scan_with_triangles_of_many_sizes():
     """The shipped rectus femoris scan (triangle radii 0.5-4.9 mm) against every triangle,

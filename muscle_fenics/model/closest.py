@@ -14,7 +14,11 @@ p than the closest point found so far: exact, since no triangle lies closer to p
 box. The build and the descent are compiled loops (numba, already a dependency for the Hill
 laws); no new package (trimesh would bring its own numpy requirements). A scanned surface's
 few large triangles (rectus femoris: median centroid-to-vertex radius 1.1 mm, largest 4.9 mm)
-cost no more than their own boxes.
+cost no more than their own boxes. A triangle of no area (a scan's repeated or collinear
+vertices) never divides by zero: on an edge of no length the closest point is its vertex, and
+where no region of Ericson's test holds (a point beside a triangle flattened onto a line) the
+first vertex stands for it; its own edges belong to its neighbours on a closed surface, which
+give the closest point there.
 """
 
 from __future__ import annotations
@@ -122,7 +126,13 @@ def _box_distance2(px, py, pz, box_lo, box_hi, node):
     return d2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
+def _fraction(num, den):
+    """num / den on an edge, 0 on an edge of no length (its two vertices coincide)."""
+    return num / den if den > 0.0 else 0.0
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _query(p, vertices, triangles, box_lo, box_hi, left, right, first, count, order,
            best_d, best_q, best_bary, best_tri):
     """For each point, the closest point on the triangles (see the module docstring)."""
@@ -164,15 +174,17 @@ def _query(p, vertices, triangles, box_lo, box_hi, left, right, first, count, or
                     elif d6 >= 0.0 and d5 <= d6:                                 # vertex c
                         s, t = 0.0, 1.0
                     elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:                  # edge ab
-                        s, t = d1 / (d1 - d3), 0.0
+                        s, t = _fraction(d1, d1 - d3), 0.0
                     elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:                  # edge ac
-                        s, t = 0.0, d2 / (d2 - d6)
+                        s, t = 0.0, _fraction(d2, d2 - d6)
                     elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:       # edge bc
-                        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+                        w = _fraction(d4 - d3, (d4 - d3) + (d5 - d6))
                         s, t = 1.0 - w, w
-                    else:                                                        # face
+                    elif va + vb + vc > 0.0:                                     # face
                         denom = 1.0 / (va + vb + vc)
                         s, t = vb * denom, vc * denom
+                    else:  # no area: its edges are its neighbours' (module docstring)
+                        s, t = 0.0, 0.0
                     qx = ax + s * abx + t * acx
                     qy = ay + s * aby + t * acy
                     qz = az + s * abz + t * acz
