@@ -117,9 +117,9 @@ def test_energy_sampling_softens_the_bending_of_coarse_hexes(comm):
     assert half == pytest.approx(0.5 * full, rel=1e-6)
 
 
-def _clamped_force(cells, volumetric, degree=1, element="lagrange"):
+def _clamped_force(cells, volumetric, degree=1, element="lagrange", steps=4):
     scene = box_scene("muscle", 1.2, cells=cells, kind="clamped", volumetric=volumetric,
-                      degree=degree, element=element)
+                      degree=degree, element=element, steps=steps)
     return solve(scene).tendon_forces()["insertion"]
 
 
@@ -132,7 +132,10 @@ def test_clamped_block_converges_at_the_order_of_its_edge_singularity():
     which caps the convergence of a global force near h^{2α} whatever the element: the order
     fitted to |F_h − F_h/2| over 6×2×2, 12×4×4, 24×8×8 lies in [1, 1.45] (measured 1.33 with
     the default matrix law; 1.13 with the paper's, which is not elliptic at these strains)."""
-    forces = [_clamped_force((3 * n, n, n), "reduced") for n in (2, 4, 8)]
+    # 24 × 8 × 8 in 8 load steps: 43 Newton iterations instead of 4 steps' 56 (cut back
+    # to 8 sub-steps), the same reaction to 7e-13
+    forces = [_clamped_force((3 * n, n, n), "reduced", steps=8 if n == 8 else 4)
+              for n in (2, 4, 8)]
     diffs = np.abs(np.diff(forces))
     order = np.log(diffs[0] / diffs[1]) / np.log(2.0)
     assert 0.95 < order < 1.45, forces
