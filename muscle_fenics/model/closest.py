@@ -2,10 +2,10 @@
 
 For a point p and a triangle (a, b, c) the closest point q = a + s (b − a) + t (c − a) is found
 by Ericson's region test (Real-Time Collision Detection, 2005, §5.1.5): the Voronoi regions of
-the three vertices, the three edges and the face, decided from the signs of dot products:
-:func:`project_on_triangles` vectorised over given (point, triangle) pairs, and the same test
-compiled inside the search below (the tests check the search against the pairwise form over
-every triangle). The barycentric weights (1 − s − t, s, t) are non-negative and sum to one.
+the three vertices, the three edges and the face, decided from the signs of dot products; one
+compiled kernel serves :func:`project_on_triangles` (given (point, triangle) pairs) and the
+search below (the tests check the search against the pairs over every triangle). The
+barycentric weights (1 − s − t, s, t) are non-negative and sum to one.
 
 A query over a whole surface descends a bounding-volume hierarchy of the triangles (axis-aligned
 boxes; each node split at the median centroid along its longest extent, leaves of
@@ -29,47 +29,67 @@ import numba
 import numpy as np
 
 
-def project_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
-    """Closest points of p (n, 3) on the triangles (a, b, c) (each (n, 3)); returns
-    (q (n, 3), barycentric weights (n, 3))."""
-    p, a, b, c = (np.asarray(v, dtype=np.float64) for v in (p, a, b, c))
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = _dot(ab, ap), _dot(ac, ap)
-    bp = p - b
-    d3, d4 = _dot(ab, bp), _dot(ac, bp)
-    cp = p - c
-    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+@numba.njit(cache=True, inline="always")
+def _fraction(num, den):
+    """num / den on an edge, 0 on an edge of no length (its two vertices coincide)."""
+    return num / den if den > 0.0 else 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _closest_on_triangle(p, a, b, c):
+    """(s, t) of the closest point a + s (b − a) + t (c − a) of the triangle (a, b, c) to p
+    (each a tuple of 3 coordinates): Ericson's region test (module docstring)."""
+    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    apx, apy, apz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    bpx, bpy, bpz = apx - abx, apy - aby, apz - abz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    cpx, cpy, cpz = apx - acx, apy - acy, apz - acz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
-    n = len(p)
-    s = np.zeros(n)
-    t = np.zeros(n)
-    done = np.zeros(n, dtype=bool)
-
-    def assign(mask, s_val, t_val):
-        m = mask & ~done
-        s[m] = s_val[m] if np.ndim(s_val) else s_val
-        t[m] = t_val[m] if np.ndim(t_val) else t_val
-        done[m] = True
-
-    with np.errstate(divide="ignore", invalid="ignore"):
-        assign((d1 <= 0) & (d2 <= 0), 0.0, 0.0)                                  # vertex a
-        assign((d3 >= 0) & (d4 <= d3), 1.0, 0.0)                                 # vertex b
-        assign((d6 >= 0) & (d5 <= d6), 0.0, 1.0)                                 # vertex c
-        assign((vc <= 0) & (d1 >= 0) & (d3 <= 0), d1 / (d1 - d3), 0.0)           # edge ab
-        assign((vb <= 0) & (d2 >= 0) & (d6 <= 0), 0.0, d2 / (d2 - d6))           # edge ac
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        assign((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), 1.0 - w, w)     # edge bc
+    if d1 <= 0.0 and d2 <= 0.0:                                                  # vertex a
+        return 0.0, 0.0
+    if d3 >= 0.0 and d4 <= d3:                                                   # vertex b
+        return 1.0, 0.0
+    if d6 >= 0.0 and d5 <= d6:                                                   # vertex c
+        return 0.0, 1.0
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:                                    # edge ab
+        return _fraction(d1, d1 - d3), 0.0
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:                                    # edge ac
+        return 0.0, _fraction(d2, d2 - d6)
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:                         # edge bc
+        w = _fraction(d4 - d3, (d4 - d3) + (d5 - d6))
+        return 1.0 - w, w
+    if va + vb + vc > 0.0:                                                       # face
         denom = 1.0 / (va + vb + vc)
-        assign(np.ones(n, dtype=bool), vb * denom, vc * denom)                   # face
-    bary = np.column_stack([1.0 - s - t, s, t])
-    q = a + s[:, None] * ab + t[:, None] * ac
+        return vb * denom, vc * denom
+    return 0.0, 0.0  # no area: its edges are its neighbours' (module docstring)
+
+
+@numba.njit(cache=True)
+def _project_pairs(p, a, b, c, q, bary):
+    for i in range(p.shape[0]):
+        s, t = _closest_on_triangle((p[i, 0], p[i, 1], p[i, 2]), (a[i, 0], a[i, 1], a[i, 2]),
+                                    (b[i, 0], b[i, 1], b[i, 2]), (c[i, 0], c[i, 1], c[i, 2]))
+        for d in range(3):
+            q[i, d] = a[i, d] + s * (b[i, d] - a[i, d]) + t * (c[i, d] - a[i, d])
+        bary[i, 0], bary[i, 1], bary[i, 2] = 1.0 - s - t, s, t
+
+
+def project_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
+    """Closest points of p (n, 3) on the triangles (a, b, c) (each (n, 3)), pair by pair;
+    returns (q (n, 3), barycentric weights (n, 3))."""
+    p, a, b, c = (np.ascontiguousarray(v, dtype=np.float64).reshape(-1, 3)
+                  for v in (p, a, b, c))
+    q, bary = np.empty_like(p), np.empty_like(p)
+    _project_pairs(p, a, b, c, q, bary)
     return q, bary
-
-
-def _dot(u, v):
-    return np.einsum("ij,ij->i", u, v)
 
 
 LEAF_SIZE = 4
@@ -126,13 +146,7 @@ def _box_distance2(px, py, pz, box_lo, box_hi, node):
     return d2
 
 
-@numba.njit(cache=True, inline="always")
-def _fraction(num, den):
-    """num / den on an edge, 0 on an edge of no length (its two vertices coincide)."""
-    return num / den if den > 0.0 else 0.0
-
-
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True)
 def _query(p, vertices, triangles, box_lo, box_hi, left, right, first, count, order,
            best_d, best_q, best_bary, best_tri):
     """For each point, the closest point on the triangles (see the module docstring)."""
@@ -150,44 +164,13 @@ def _query(p, vertices, triangles, box_lo, box_hi, left, right, first, count, or
                 for r in range(first[node], first[node] + count[node]):
                     j = order[r]
                     ia, ib, ic = triangles[j, 0], triangles[j, 1], triangles[j, 2]
-                    ax, ay, az = vertices[ia, 0], vertices[ia, 1], vertices[ia, 2]
-                    abx, aby, abz = (vertices[ib, 0] - ax, vertices[ib, 1] - ay,
-                                     vertices[ib, 2] - az)
-                    acx, acy, acz = (vertices[ic, 0] - ax, vertices[ic, 1] - ay,
-                                     vertices[ic, 2] - az)
-                    apx, apy, apz = px - ax, py - ay, pz - az
-                    d1 = abx * apx + aby * apy + abz * apz
-                    d2 = acx * apx + acy * apy + acz * apz
-                    bpx, bpy, bpz = apx - abx, apy - aby, apz - abz
-                    d3 = abx * bpx + aby * bpy + abz * bpz
-                    d4 = acx * bpx + acy * bpy + acz * bpz
-                    cpx, cpy, cpz = apx - acx, apy - acy, apz - acz
-                    d5 = abx * cpx + aby * cpy + abz * cpz
-                    d6 = acx * cpx + acy * cpy + acz * cpz
-                    va = d3 * d6 - d5 * d4
-                    vb = d5 * d2 - d1 * d6
-                    vc = d1 * d4 - d3 * d2
-                    if d1 <= 0.0 and d2 <= 0.0:                                  # vertex a
-                        s, t = 0.0, 0.0
-                    elif d3 >= 0.0 and d4 <= d3:                                 # vertex b
-                        s, t = 1.0, 0.0
-                    elif d6 >= 0.0 and d5 <= d6:                                 # vertex c
-                        s, t = 0.0, 1.0
-                    elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:                  # edge ab
-                        s, t = _fraction(d1, d1 - d3), 0.0
-                    elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:                  # edge ac
-                        s, t = 0.0, _fraction(d2, d2 - d6)
-                    elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:       # edge bc
-                        w = _fraction(d4 - d3, (d4 - d3) + (d5 - d6))
-                        s, t = 1.0 - w, w
-                    elif va + vb + vc > 0.0:                                     # face
-                        denom = 1.0 / (va + vb + vc)
-                        s, t = vb * denom, vc * denom
-                    else:  # no area: its edges are its neighbours' (module docstring)
-                        s, t = 0.0, 0.0
-                    qx = ax + s * abx + t * acx
-                    qy = ay + s * aby + t * acy
-                    qz = az + s * abz + t * acz
+                    a = (vertices[ia, 0], vertices[ia, 1], vertices[ia, 2])
+                    b = (vertices[ib, 0], vertices[ib, 1], vertices[ib, 2])
+                    c = (vertices[ic, 0], vertices[ic, 1], vertices[ic, 2])
+                    s, t = _closest_on_triangle((px, py, pz), a, b, c)
+                    qx = a[0] + s * (b[0] - a[0]) + t * (c[0] - a[0])
+                    qy = a[1] + s * (b[1] - a[1]) + t * (c[1] - a[1])
+                    qz = a[2] + s * (b[2] - a[2]) + t * (c[2] - a[2])
                     dist2 = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
                     if dist2 < d2best:
                         d2best = dist2
@@ -195,12 +178,11 @@ def _query(p, vertices, triangles, box_lo, box_hi, left, right, first, count, or
                         best_bary[i, 0], best_bary[i, 1], best_bary[i, 2] = 1.0 - s - t, s, t
                         best_tri[i] = j
                 continue
-            a, b = left[node], right[node]
-            da = _box_distance2(px, py, pz, box_lo, box_hi, a)
-            db = _box_distance2(px, py, pz, box_lo, box_hi, b)
-            if da > db:
-                a, b = b, a
-            stack[top], stack[top + 1] = b, a        # the nearer child is taken first
+            near, far = left[node], right[node]
+            if (_box_distance2(px, py, pz, box_lo, box_hi, near)
+                    > _box_distance2(px, py, pz, box_lo, box_hi, far)):
+                near, far = far, near
+            stack[top], stack[top + 1] = far, near   # the nearer child is taken first
             top += 2
         best_d[i] = np.sqrt(d2best)
 
