@@ -111,8 +111,8 @@ def forces_serial_and_on_two_ranks(args: list[str], tmp_path: Path):
 
 def cli_in_process(capsys, monkeypatch, *args: str, stdin: str | None = None):
     """The CLI's ``main`` on ``args`` in this process (no interpreter start-up: about 3 s per
-    subprocess); ``stdin``: the text standard input holds. Returns (exit status, stdout,
-    stderr)."""
+    subprocess); ``stdin``: the text standard input holds (``monkeypatch`` sets it; None
+    without one). Returns (exit status, stdout, stderr) of this command alone."""
     import io
 
     from muscle_fenics.apps.cli import main
@@ -128,12 +128,9 @@ def cli_in_process(capsys, monkeypatch, *args: str, stdin: str | None = None):
 def run_rejected(scene_name: str, override: str, tmp_path: Path, capsys) -> str:
     """Run a shipped scene with one bad ``--set``: the CLI must exit with status 2 and no
     traceback; returns its stderr."""
-    from muscle_fenics.apps.cli import main
-
-    status = main(["run", str(SCENES / f"{scene_name}.toml"), "--out", str(tmp_path),
-                   "--quiet", "--set", override])
+    status, _, err = cli_in_process(capsys, None, "run", str(SCENES / f"{scene_name}.toml"),
+                                    "--out", str(tmp_path), "--quiet", "--set", override)
     assert status == 2
-    err = capsys.readouterr().err
     assert "Traceback" not in err
     return err
 

@@ -23,10 +23,7 @@ FS = 2000.0
 
 
 def _check(args, capsys):
-    from muscle_fenics.apps.cli import main
-
-    status = main(args)
-    err = capsys.readouterr().err
+    status, _, err = cli_in_process(capsys, None, *args)
     return status, err
 
 
