@@ -35,6 +35,31 @@ def _brute(points, v, t):
     return np.concatenate(best)
 
 
+def test_the_projection_is_the_nearest_of_a_dense_sampling_of_the_triangle():
+    """Independent of Ericson's region test (which the search and the brute force share): on
+    random triangles the projected point lies in the triangle and is no farther than the
+    nearest of 5 151 points sampling it, and no nearer than that minus the sampling's
+    spacing."""
+    rng = np.random.default_rng(2)
+    n = 400
+    a, b, c = (rng.normal(size=(n, 3)) for _ in range(3))
+    p = rng.normal(scale=1.5, size=(n, 3))
+    q, bary = project_on_triangles(p, a, b, c)
+    assert np.all(bary >= -1e-12) and np.allclose(bary.sum(axis=1), 1.0)
+    assert np.allclose(bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c, q, atol=1e-12)
+    m = 100
+    i, j = np.meshgrid(np.arange(m + 1), np.arange(m + 1), indexing="ij")
+    keep = i + j <= m
+    s, t = i[keep] / m, j[keep] / m  # (5151,)
+    samples = (a[:, None] + s[None, :, None] * (b - a)[:, None]
+               + t[None, :, None] * (c - a)[:, None])
+    sampled = np.linalg.norm(samples - p[:, None], axis=2).min(axis=1)
+    d = np.linalg.norm(q - p, axis=1)
+    spacing = np.maximum(np.linalg.norm(b - a, axis=1), np.linalg.norm(c - a, axis=1)) / m
+    assert np.all(d <= sampled + 1e-12)
+    assert np.all(d >= sampled - spacing)
+
+
 def test_closest_points_are_exact():
     v, t = generalized_cylinder(0.1, 0.02, 0.0085, 0.015, 12, 10)
     rng = np.random.default_rng(3)
