@@ -88,3 +88,28 @@ def test_a_compile_cut_short_leaves_no_orphan_in_the_jit_cache(tmp_path, monkeyp
     left = sorted(p.name for p in tmp_path.iterdir())
     assert left == ["libffcx_forms_done.c", "libffcx_forms_done.c.cached",
                     "libffcx_forms_failed.c.failed", "libffcx_forms_young.c"]
+
+
+@pytest.mark.skip_in_parallel
+def test_a_signal_while_the_outputs_are_opened_ends_the_run_as_interrupted(tmp_path,
+                                                                        monkeypatch):
+    """SIGINT after summary.json and forces.csv exist, before the first step: the run ends at
+    its first step boundary, and its summary says interrupted (it must not stay "running")."""
+    import os
+
+    from muscle_fenics.apps.simulation import Simulation, build
+    from muscle_fenics.config.scene import load_scene
+
+    opened = Simulation._observers
+
+    def observers_then_signal(self, *args):
+        result = opened(self, *args)
+        os.kill(os.getpid(), signal.SIGINT)
+        return result
+
+    monkeypatch.setattr(Simulation, "_observers", observers_then_signal)
+    sim = build(load_scene(SCENES / "parallel.toml", ["solver.t_end=0.02"]))
+    summary = sim.run(tmp_path, progress=False)
+    assert summary["status"] == "interrupted" and "SIGINT" in summary["message"]
+    assert summary["n_steps"] == 0
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "interrupted"

@@ -114,8 +114,18 @@ class Simulation:
         steps paced to the wall clock, lags reported. ``resume``: continue the run in ``out``
         from its last checkpoint (muscle_fenics/run/checkpoint.py); otherwise this run's own
         output files are removed from ``out`` first (the command line refuses a folder
-        holding another run unless told to overwrite it)."""
-        comm, out, p = self.comm, Path(out), self.plan
+        holding another run unless told to overwrite it). From before the first output is
+        touched, SIGINT and SIGTERM end the run at a step boundary (the first one at the
+        latest) with every output complete and the summary saying so."""
+        stop = Interrupts()
+        try:
+            return self._run(Path(out), progress, feed, realtime, resume, stop)
+        finally:
+            stop.restore()  # a signal from here on no longer lands inside the outputs
+
+    def _run(self, out: Path, progress: bool, feed, realtime: bool, resume: bool,
+             stop: Interrupts) -> dict:
+        comm, p = self.comm, self.plan
         times = time_grid(p.t_end, p.dt)
         n_target = len(times) - 1
         at = None
@@ -136,7 +146,6 @@ class Simulation:
                      out / "summary.json")
         observers, log, pacer = self._observers(out, times, at, feed, realtime,
                                                 progress and comm.rank == 0 and not realtime)
-        stop = Interrupts()
         mp.start_event_log()
         events_before = mp.event_times(comm)
         t_start = time.perf_counter()
@@ -180,7 +189,6 @@ class Simulation:
         except OutputError as exc:  # the run's status, said where it still can be
             summary["status"] = "failed"
             summary["message"] = f"{summary['message']}; the summary cannot be written: {exc}"
-        stop.restore()  # a signal from here on no longer lands inside the outputs
         if outcome.error is not None and os.environ.get("MUSCLE_FENICS_DEBUG"):
             raise outcome.error
         return summary
